@@ -1,0 +1,5 @@
+"""``python -m pbrcli`` is ``pbrmap``."""
+
+from pbrcli.cli import main
+
+main()

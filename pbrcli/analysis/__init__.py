@@ -1,0 +1,1 @@
+"""analysis layer of pbrmap (see docs/architecture.md)."""

@@ -1,0 +1,1 @@
+"""Geometry: rigid transforms, the camera model, pose interpolation."""

@@ -1,0 +1,1 @@
+"""io layer of pbrmap (see docs/architecture.md)."""

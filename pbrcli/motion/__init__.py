@@ -1,0 +1,1 @@
+"""motion layer of pbrmap (see docs/architecture.md)."""

@@ -1,0 +1,1 @@
+"""perception layer of pbrmap (see docs/architecture.md)."""

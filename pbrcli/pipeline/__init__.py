@@ -1,0 +1,1 @@
+"""pipeline layer of pbrmap (see docs/architecture.md)."""

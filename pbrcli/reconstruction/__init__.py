@@ -1,0 +1,1 @@
+"""reconstruction layer of pbrmap (see docs/architecture.md)."""

@@ -1,0 +1,1 @@
+"""report layer of pbrmap (see docs/architecture.md)."""

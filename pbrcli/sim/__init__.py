@@ -1,0 +1,1 @@
+"""sim layer of pbrmap (see docs/architecture.md)."""

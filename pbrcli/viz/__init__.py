@@ -1,0 +1,1 @@
+"""viz layer of pbrmap (see docs/architecture.md)."""

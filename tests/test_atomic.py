@@ -1,0 +1,34 @@
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from pbrcli.errors import OutputError
+from pbrcli.io.atomic import atomic_open, write_json
+
+
+def test_interrupted_write_leaves_no_file(tmp_path) -> None:
+    target = tmp_path / "out.json"
+    with pytest.raises(RuntimeError), atomic_open(target) as fh:
+        fh.write("half")
+        raise RuntimeError("boom")
+    assert not target.exists()
+    assert os.listdir(tmp_path) == []
+
+
+def test_write_json_is_deterministic(tmp_path) -> None:
+    write_json(tmp_path / "a.json", {"b": 1, "a": [1.5, 2]})
+    write_json(tmp_path / "b.json", {"a": [1.5, 2], "b": 1})
+    assert (tmp_path / "a.json").read_bytes() == (tmp_path / "b.json").read_bytes()
+
+
+def test_read_only_folder_names_the_path(tmp_path) -> None:
+    if os.geteuid() == 0:
+        pytest.skip("root ignores folder permissions; the full-disk test covers this path")
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    with pytest.raises(OutputError) as info:
+        write_json(ro / "x.json", {})
+    assert str(ro / "x.json") in str(info.value)
