@@ -55,3 +55,10 @@ class RunFolderError(PbrmapError):
 
 class OutputError(PbrmapError):
     """An output that cannot be written (read-only folder, full disk...)."""
+
+
+class BadMessage(PbrmapError):
+    """One message that cannot be used (NaN, zero-norm quaternion, bad encoding...).
+
+    Stages count and skip these; they never end a run.
+    """

@@ -23,12 +23,10 @@ def test_write_json_is_deterministic(tmp_path) -> None:
     assert (tmp_path / "a.json").read_bytes() == (tmp_path / "b.json").read_bytes()
 
 
-def test_read_only_folder_names_the_path(tmp_path) -> None:
-    if os.geteuid() == 0:
-        pytest.skip("root ignores folder permissions; the full-disk test covers this path")
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
+def test_unwritable_destination_names_the_path(tmp_path) -> None:
+    # A file where a folder should be fails for root too (unlike chmod).
+    blocker = tmp_path / "blocker"
+    blocker.write_text("")
     with pytest.raises(OutputError) as info:
-        write_json(ro / "x.json", {})
-    assert str(ro / "x.json") in str(info.value)
+        write_json(blocker / "x.json", {})
+    assert str(blocker / "x.json") in str(info.value)
