@@ -106,6 +106,12 @@ class PointsConfig:
     min_updates_for_state_change: int = _p(6, "updates a target needs before it may change state", 0, 100000)
     duplicate_radius: float = _p(1.0, "a converged target within this of a mapped one is not mapped again", 0.0, 1000.0, "m")
     generate_only_when_searching: bool = _p(True, "new targets are generated only while the UAV searches (authors' code)")
+    rock_height_max: float = _p(
+        8.0, "depth_from_altitude: tallest rock expected; generated points start where the box's rays "
+        "come down to this height above the ground", 0.0, 1000.0, "m", lo_open=True)
+    ground_tolerance: float = _p(
+        3.0, "depth_from_altitude: the ground under a rock may lie this much below the ground under the UAV "
+        "(slopes, ground-height error); generated points end where the rays reach that depth", 0.0, 1000.0, "m")
 
 
 @dataclass(frozen=True)
