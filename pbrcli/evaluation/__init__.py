@@ -1,0 +1,1 @@
+"""Evaluation against ground truth: the paper's Table I and error figures."""
