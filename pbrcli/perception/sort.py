@@ -1,0 +1,279 @@
+"""SORT bounding-box tracking (Bewley et al., 2016), as the PBR mapping method uses it.
+
+Every track is a constant-velocity Kalman filter on its box's centre, area and
+aspect ratio (:mod:`pbrcli.perception.kalman`). Each frame, all tracks are
+predicted, detections are associated with the predicted boxes by IoU, matched
+tracks are updated, and every unmatched detection starts a new track. A track
+is *registered* (given an identity the pipeline passes on) once its hit streak,
+the number of consecutive frames it was matched after the one it was born in,
+reaches ``min_hits`` (T_bbox_hit); it is dropped once it has gone more than
+``max_age`` frames (T_bbox_missing) without a match.
+
+All tracks live in two stacked arrays (a float row of state and covariance, an
+integer row of id and counters), so a frame costs a fixed handful of numpy
+operations whatever the number of tracks. The Hungarian solver runs only when
+the thresholded IoU matrix is not already one-to-one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+
+from pbrcli.perception import kalman
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+# Columns of the integer track table.
+_ID, _SINCE_UPDATE, _HIT_STREAK = 0, 1, 2
+
+
+def frames_from_seconds(seconds: float, rate_hz: float) -> int:
+    """A duration as a whole number of detector frames, at least 1.
+
+    ``max(1, round(seconds * rate_hz))``: T_bbox_hit and T_bbox_missing are
+    configured in seconds (the authors' 50 frames at ~30 Hz) so that they mean
+    the same on a log whose detector ran at another rate.
+
+    Parameters
+    ----------
+    seconds : float
+        Duration in seconds (>= 0).
+    rate_hz : float
+        Detection rate in frames per second (> 0).
+    """
+    if not rate_hz > 0.0 or not np.isfinite(rate_hz):
+        raise ValueError(f"detection rate must be positive and finite, got {rate_hz}")
+    if seconds < 0.0 or not np.isfinite(seconds):
+        raise ValueError(f"duration must be non-negative and finite, got {seconds}")
+    return max(1, int(round(seconds * rate_hz)))
+
+
+@dataclass(frozen=True)
+class TrackedBoxes:
+    """The tracks matched or born in one frame, newest first (decreasing id).
+
+    Every detection of the frame appears exactly once: it either updated a
+    track or started one. Attributes are parallel arrays of length K.
+
+    Attributes
+    ----------
+    ids : (K,) int64
+        Track identities, 1-based, increasing in order of creation.
+    boxes : (K, 4) float64
+        The Kalman state after the update, as ``xmin, ymin, xmax, ymax`` px
+        (for a track born this frame, its detection as the filter holds it).
+    detection_index : (K,) int64
+        Index into the frame's input detections that each track was matched to.
+    scores : (K,) float64
+        That detection's score (NaN when no scores were given).
+    registered : (K,) bool
+        True for tracks whose hit streak reached ``min_hits`` (or, with
+        ``report_startup_frames``, every track during the first ``min_hits``
+        frames, as the original SORT writes them).
+    """
+
+    ids: IntArray
+    boxes: FloatArray
+    detection_index: IntArray
+    scores: FloatArray
+    registered: BoolArray
+
+    def __len__(self) -> int:
+        return int(self.ids.shape[0])
+
+    def registered_only(self) -> TrackedBoxes:
+        """The registered subset: what SORT reports and the pipeline passes on."""
+        m = self.registered
+        return TrackedBoxes(self.ids[m], self.boxes[m], self.detection_index[m], self.scores[m], m[m])
+
+
+def iou_matrix(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Intersection over union of every pair of corner boxes.
+
+    ``IoU(a_i, b_j) = |a_i ∩ b_j| / (|a_i| + |b_j| - |a_i ∩ b_j|)`` with areas
+    in px^2; disjoint boxes give 0.
+
+    Parameters
+    ----------
+    a : (N, 4) float64
+    b : (M, 4) float64
+        Boxes ``xmin, ymin, xmax, ymax``.
+
+    Returns
+    -------
+    (N, M) float64
+    """
+    ax0, ay0, ax1, ay1 = (a[:, k : k + 1] for k in range(4))
+    bx0, by0, bx1, by1 = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    iw = np.minimum(ax1, bx1) - np.maximum(ax0, bx0)
+    np.maximum(iw, 0.0, out=iw)
+    ih = np.minimum(ay1, by1) - np.maximum(ay0, by0)
+    np.maximum(ih, 0.0, out=ih)
+    inter = iw * ih
+    union = ((ax1 - ax0) * (ay1 - ay0) + (bx1 - bx0) * (by1 - by0)) - inter
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return inter / union
+
+
+def associate(iou: FloatArray, threshold: float) -> tuple[IntArray, IntArray]:
+    """Match detections (rows) to tracks (columns) by IoU.
+
+    If the matrix thresholded at ``IoU > threshold`` has at most one entry in
+    every row and column, those entries are the matches. Otherwise the
+    assignment maximising total IoU is solved (Hungarian,
+    ``scipy.optimize.linear_sum_assignment``) and pairs with
+    ``IoU < threshold`` are dropped. This is SORT's rule; the shortcut only
+    skips the solver where the solver could not change the answer.
+
+    Parameters
+    ----------
+    iou : (N, M) float64
+    threshold : float
+
+    Returns
+    -------
+    det_idx, trk_idx : (K,) int64
+        Matched pairs, sorted by detection index.
+    """
+    above = iou > threshold
+    if above.sum(axis=1).max() <= 1 and above.sum(axis=0).max() <= 1:
+        # One-to-one already; but if nothing is above, SORT still solves and
+        # keeps pairs exactly at the threshold, so only skip when none exist.
+        if above.any() or not (iou >= threshold).any():
+            d, t = np.nonzero(above)
+            return d.astype(np.int64), t.astype(np.int64)
+    d, t = linear_sum_assignment(np.nan_to_num(iou, nan=0.0), maximize=True)
+    keep = iou[d, t] >= threshold
+    return d[keep].astype(np.int64), t[keep].astype(np.int64)
+
+
+class SortTracker:
+    """SORT multi-object tracker over corner boxes, one :meth:`step` per frame.
+
+    Parameters
+    ----------
+    max_age : int
+        T_bbox_missing in frames: a track is deleted once more than this many
+        frames have passed since its last match.
+    min_hits : int
+        T_bbox_hit in frames: a track is registered once it has been matched
+        in this many consecutive frames after its birth.
+    iou_threshold : float
+        Minimum IoU of a detection-track match.
+    report_startup_frames : bool
+        Reproduce the original SORT's quirk of registering every matched or
+        new track while the frame count is at most ``min_hits`` (needed to
+        match its MOT outputs; off for the pipeline).
+    first_id : int
+        Id given to the first track (ids are 1-based; pass another tracker's
+        :attr:`next_id` to carry the counter over, as the original does
+        between sequences).
+    """
+
+    def __init__(
+        self,
+        max_age: int,
+        min_hits: int,
+        iou_threshold: float,
+        report_startup_frames: bool = False,
+        first_id: int = 1,
+    ) -> None:
+        if max_age < 0 or min_hits < 0:
+            raise ValueError("max_age and min_hits must be non-negative")
+        if not 0.0 <= iou_threshold <= 1.0:
+            raise ValueError(f"iou_threshold must be in [0, 1], got {iou_threshold}")
+        self.max_age = int(max_age)
+        self.min_hits = int(min_hits)
+        self.iou_threshold = float(iou_threshold)
+        self.report_startup_frames = bool(report_startup_frames)
+        self.frame_count = 0
+        self.next_id = int(first_id)
+        self._rows = np.empty((0, kalman.ROW_WIDTH))
+        self._counts = np.empty((0, 3), dtype=np.int64)
+
+    @property
+    def n_tracks(self) -> int:
+        """Number of live tracks (registered or not, matched or coasting)."""
+        return int(self._rows.shape[0])
+
+    def step(self, boxes: FloatArray, scores: FloatArray | None = None) -> TrackedBoxes:
+        """Advance one frame with this frame's detections.
+
+        Parameters
+        ----------
+        boxes : (N, 4) float64
+            Detections ``xmin, ymin, xmax, ymax`` in pixels (N may be 0).
+        scores : (N,) float64, optional
+            Detection scores; carried to the output, not used to associate.
+
+        Returns
+        -------
+        TrackedBoxes
+            One entry per detection, newest track first.
+        """
+        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        n_det = boxes.shape[0]
+        self.frame_count += 1
+        rows, counts = self._rows, self._counts
+
+        kalman.predict(rows)
+        streak = counts[:, _HIT_STREAK]
+        streak[counts[:, _SINCE_UPDATE] > 0] = 0
+        counts[:, _SINCE_UPDATE] += 1
+        predicted = kalman.states_to_boxes(rows)
+        bad = np.isnan(predicted).any(axis=1)
+        if bad.any():
+            rows, counts, predicted = rows[~bad], counts[~bad], predicted[~bad]
+
+        det_of_track = np.full(rows.shape[0], -1, dtype=np.int64)
+        if n_det and rows.shape[0]:
+            d, t = associate(iou_matrix(boxes, predicted), self.iou_threshold)
+        else:
+            d = t = np.empty(0, dtype=np.int64)
+        z = kalman.boxes_to_measurements(boxes)
+        if t.size:
+            rows[t] = kalman.update(rows[t], z[d])
+            counts[t, _SINCE_UPDATE] = 0
+            counts[t, _HIT_STREAK] += 1
+            det_of_track[t] = d
+
+        if d.size < n_det:
+            unmatched = np.ones(n_det, dtype=bool)
+            unmatched[d] = False
+            new_d = np.flatnonzero(unmatched)
+            new_counts = np.zeros((new_d.size, 3), dtype=np.int64)
+            new_counts[:, _ID] = np.arange(self.next_id, self.next_id + new_d.size)
+            self.next_id += new_d.size
+            rows = np.concatenate((rows, kalman.initial_rows(z[new_d])))
+            counts = np.concatenate((counts, new_counts))
+            det_of_track = np.concatenate((det_of_track, new_d))
+
+        # Tracks are kept in creation order, so reversed is newest first.
+        current = np.flatnonzero(counts[:, _SINCE_UPDATE] == 0)[::-1]
+        registered = counts[current, _HIT_STREAK] >= self.min_hits
+        if self.report_startup_frames and self.frame_count <= self.min_hits:
+            registered[:] = True
+        di = det_of_track[current]
+        if scores is None:
+            sc = np.full(current.size, np.nan)
+        else:
+            sc = np.asarray(scores, dtype=np.float64).reshape(-1)[di]
+        out = TrackedBoxes(
+            ids=counts[current, _ID],
+            boxes=kalman.states_to_boxes(rows[current]),
+            detection_index=di,
+            scores=sc,
+            registered=registered,
+        )
+
+        alive = counts[:, _SINCE_UPDATE] <= self.max_age
+        if not alive.all():
+            rows, counts = rows[alive], counts[alive]
+        self._rows, self._counts = rows, counts
+        return out
