@@ -1,0 +1,297 @@
+"""The Replay driver: log messages in, stages stepped in log time, events and targets out.
+
+:class:`Replay` is fed decoded messages in log-time order (poses, detection
+messages, images, bad messages) by :func:`pbrcli.pipeline.source.replay_log`
+(which reads the log) or by the simulator. For every message it
+
+1. advances the log-time :class:`~pbrcli.pipeline.ticks.TickClock` and runs
+   a tracking iteration (``PointsTracker.tick``) for every timer period
+   without a detection message;
+2. turns detection messages into frames (:class:`~pbrcli.pipeline.frames.FrameAssembler`:
+   interpolated pose, extrinsic, validated and undistorted boxes);
+3. steps SORT on the frame's boxes and passes the registered tracks matched
+   in this frame to ``PointsTracker.step``, with ``searching`` from the
+   motion supervisor (always True when there is none);
+4. collects every event (targets, skipped frames, bad messages) for
+   ``events.jsonl`` and hands everything to the recorders.
+
+The driver owns no randomness: the points tracker gets the one seeded
+generator. It never writes files itself; its sinks do.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbrcli.data import Detections, Image, PoseStamped
+from pbrcli.geometry.camera import CameraModel
+from pbrcli.pipeline.frames import Frame, FrameAssembler, GroundEstimate
+from pbrcli.pipeline.ticks import TickClock
+
+FloatArray = NDArray[np.float64]
+Event = dict[str, Any]
+
+
+class SortStage(Protocol):
+    """What the driver needs of :class:`pbrcli.perception.sort.SortTracker`."""
+
+    def step(self, boxes: FloatArray, scores: FloatArray | None = None) -> Any: ...
+
+
+class PointsStage(Protocol):
+    """What the driver needs of the 3D points tracker (engineer D1's PointsTracker)."""
+
+    targets: Mapping[int, Any]
+
+    def step(self, view: Any, boxes: FloatArray, track_ids: NDArray[np.int64], searching: bool) -> list[Any]: ...
+
+    def tick(self, t: float) -> list[Any]: ...
+
+
+class Recorder(Protocol):
+    """Receives what the replay saw and did (the Rerun recorder is one)."""
+
+    def pose(self, t: float, T_w_b: FloatArray) -> None: ...
+
+    def frame(self, frame: Frame, track_ids: NDArray[np.int64], tracked_boxes: FloatArray) -> None: ...
+
+    def image(self, image: Image) -> None: ...
+
+    def targets(self, t: float, targets: Mapping[int, Any], changed: Iterable[int]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class EventSink(Protocol):
+    """Where events go (``RunWriter.events`` or a list's append in tests)."""
+
+    def add(self, event: Mapping[str, Any]) -> None: ...
+
+
+class ListSink:
+    """An :class:`EventSink` that keeps the events in a list (tests, the simulator)."""
+
+    def __init__(self) -> None:
+        self.events: list[Mapping[str, Any]] = []
+
+    def add(self, event: Mapping[str, Any]) -> None:
+        """Keep one event."""
+        self.events.append(event)
+
+
+@dataclass
+class ReplayCounts:
+    """What a replay counted: the closing summary's figures."""
+
+    messages: int = 0
+    detection_messages: int = 0
+    poses: int = 0
+    images: int = 0
+    ticks: int = 0
+    frames_used: int = 0
+    frames_skipped: Counter[str] = field(default_factory=Counter)
+    boxes_dropped: Counter[str] = field(default_factory=Counter)
+    boxes_used: int = 0
+    boxes_tracked: int = 0
+    bad_messages: Counter[str] = field(default_factory=Counter)  # "topic: reason"
+    images_bad_size: int = 0
+    warnings: list[str] = field(default_factory=list)
+
+
+def target_event_dict(ev: Any) -> Event:
+    """A stage's TargetEvent as an events.jsonl object (uses its ``to_json_dict`` when it has one)."""
+    if hasattr(ev, "to_json_dict"):
+        out: Event = dict(ev.to_json_dict())
+        return out
+    return {"t": ev.t, "kind": ev.kind, "id": ev.target_id, **dict(ev.data)}
+
+
+_CHANGING_KINDS = frozenset({"target_created", "target_update", "target_state", "target_deregistered",
+                             "target_duplicate"})
+
+
+class Replay:
+    """Drives SORT and the points tracker over decoded log messages in log-time order.
+
+    Parameters
+    ----------
+    camera : CameraModel
+        The detector images' intrinsics.
+    T_b_c : (4, 4) array
+        Camera-to-body transform (m).
+    sort : SortStage
+        A SortTracker built with min_hits / max_age in frames.
+    points : PointsStage
+        The 3D points tracker (holds the seeded generator).
+    timer_hz : float
+        Tracking-iteration timer rate (Hz), ``cfg.points.timer_hz``.
+    max_gap_s : float
+        Longest pose gap interpolated across (s).
+    events : EventSink
+        Receives every event dict.
+    view_factory : callable
+        ``(t, T_w_c, camera, ground_z) -> view`` object the points tracker's
+        ``step`` takes (its CameraView).
+    recorders : sequence of Recorder
+    on_target_events : callable, optional
+        Called with each batch of the points tracker's events (the motion supervisor's input).
+    pose_sink : callable, optional
+        ``(t, position, quaternion)`` for every accepted pose (RUN/poses.npy).
+    searching : callable, optional
+        ``() -> bool``: whether the UAV is searching now (from the motion
+        supervisor); always searching when absent.
+    """
+
+    def __init__(self, camera: CameraModel, T_b_c: FloatArray, sort: SortStage, points: PointsStage,
+                 timer_hz: float, max_gap_s: float, events: EventSink,
+                 view_factory: Callable[[float, FloatArray, CameraModel, float | None], Any],
+                 recorders: Sequence[Recorder] = (), searching: Callable[[], bool] | None = None,
+                 on_target_events: Callable[[list[Any]], None] | None = None,
+                 pose_sink: Callable[[float, FloatArray, FloatArray], None] | None = None) -> None:
+        self.camera = camera
+        self.frames = FrameAssembler(camera, T_b_c, max_gap_s)
+        self.sort = sort
+        self.points = points
+        self.clock = TickClock(timer_hz)
+        self.ground = GroundEstimate()
+        self.events = events
+        self.view_factory = view_factory
+        self.recorders = list(recorders)
+        self._searching = searching or (lambda: True)
+        self._on_target_events = on_target_events
+        self._pose_sink = pose_sink
+        self.counts = ReplayCounts()
+        self.last_time: float | None = None
+
+    # --- input, one call per log message, in log-time order ---------------------------
+
+    def pose(self, pose: PoseStamped, log_time: float) -> None:
+        """A vehicle pose message."""
+        self._advance(log_time, False)
+        self.counts.poses += 1
+        self.ground.add(float(pose.position[2]))
+        rejected = self.frames.poses_rejected
+        ready = self.frames.add_pose(pose)
+        if self.frames.poses_rejected > rejected:
+            self.bad_message("pose", "pose not finite or not increasing in time", log_time, advance=False)
+        else:
+            if self._pose_sink is not None:
+                self._pose_sink(pose.t, pose.position, pose.orientation)
+            for r in self.recorders:
+                r.pose(pose.t, _pose_matrix(pose))
+        self._run_frames(ready)
+
+    def detections(self, det: Detections, log_time: float) -> None:
+        """A detection message (boxes found on the image stamped ``det.t``)."""
+        self._advance(log_time, True)
+        self.counts.detection_messages += 1
+        self._run_frames(self.frames.add_detections(det, log_time))
+
+    def image(self, image: Image, log_time: float) -> None:
+        """A decoded colour image (only when images are recorded or detected on)."""
+        self._advance(log_time, False)
+        self.counts.images += 1
+        if (image.width, image.height) != (self.camera.width, self.camera.height):
+            self.counts.images_bad_size += 1
+            self.events.add({"t": image.t, "kind": "bad_message", "topic": "color",
+                             "reason": f"image size {image.width}x{image.height} disagrees with CameraInfo "
+                                       f"{self.camera.width}x{self.camera.height}"})
+            return
+        for r in self.recorders:
+            r.image(image)
+
+    def other(self, log_time: float) -> None:
+        """Any other message: only advances the clock."""
+        self._advance(log_time, False)
+
+    def bad_message(self, topic: str, reason: str, log_time: float, advance: bool = True) -> None:
+        """A message that could not be decoded or used (counted, reported, skipped)."""
+        if advance:
+            self._advance(log_time, False)
+        self.counts.bad_messages[f"{topic}: {reason}"] += 1
+        self.events.add({"t": log_time, "kind": "bad_message", "topic": topic, "reason": reason})
+
+    def warn(self, message: str, t: float) -> None:
+        """A log-level warning (e.g. no CameraInfo: configured intrinsics used)."""
+        self.counts.warnings.append(message)
+        self.events.add({"t": t, "kind": "log_warning", "message": message})
+
+    def finish(self) -> ReplayCounts:
+        """End of log: release held detections and close the recorders; return the counts."""
+        self._run_frames(self.frames.flush())
+        self._flush_skips()
+        c = self.counts
+        c.frames_used = self.frames.frames_used
+        c.frames_skipped = Counter(self.frames.frames_skipped)
+        c.boxes_dropped = Counter(self.frames.boxes_dropped)
+        for r in self.recorders:
+            r.close()
+        return c
+
+    @property
+    def ground_z(self) -> float | None:
+        """The ground height estimate (m), see :class:`~pbrcli.pipeline.frames.GroundEstimate`."""
+        return self.ground.ground_z
+
+    # --- internals ----------------------------------------------------------------
+
+    def _advance(self, log_time: float, is_detection: bool) -> None:
+        self.counts.messages += 1
+        self.last_time = log_time
+        for t in self.clock.step(log_time, is_detection):
+            self.counts.ticks += 1
+            self._target_events(self.points.tick(t), t)
+
+    def _run_frames(self, frames: list[Frame]) -> None:
+        self._flush_skips()
+        for frame in frames:
+            self._run_frame(frame)
+        self._flush_skips()
+
+    def _flush_skips(self) -> None:
+        for s in self.frames.take_skips():
+            ev: Event = {"t": s.t, "kind": "frame_skipped", "reason": s.reason}
+            if s.count != 1:
+                ev["count"] = s.count
+            self.events.add(ev)
+
+    def _run_frame(self, frame: Frame) -> None:
+        self.counts.boxes_used += len(frame.boxes)
+        tracked = self.sort.step(frame.boxes, frame.scores)
+        ids = np.asarray(tracked.ids, dtype=np.int64)
+        matched = np.asarray(tracked.registered, dtype=bool) & (np.asarray(tracked.detection_index) >= 0)
+        ids = ids[matched]
+        # the detector's box, not the filter's: the points tracker measures the image
+        boxes = frame.boxes[np.asarray(tracked.detection_index)[matched]].reshape(-1, 4)
+        self.counts.boxes_tracked += len(ids)
+        for r in self.recorders:
+            r.frame(frame, ids, boxes)
+        view = self.view_factory(frame.t, frame.T_w_c, frame.camera, self.ground.ground_z)
+        self._target_events(self.points.step(view, boxes, ids, self._searching()), frame.t)
+
+    def _target_events(self, evs: list[Any], t: float) -> None:
+        if not evs:
+            return
+        changed: list[int] = []
+        for ev in evs:
+            d = target_event_dict(ev)
+            self.events.add(d)
+            if d["kind"] in _CHANGING_KINDS:
+                changed.append(int(d["id"]))
+        if self._on_target_events is not None:
+            self._on_target_events(evs)
+        if changed:
+            for r in self.recorders:
+                r.targets(t, self.points.targets, dict.fromkeys(changed))
+
+
+def _pose_matrix(pose: PoseStamped) -> FloatArray:
+    from pbrcli.geometry.se3 import make_transform
+
+    return make_transform(pose.position, pose.orientation)

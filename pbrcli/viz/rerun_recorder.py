@@ -1,0 +1,197 @@
+"""The Rerun recording of a replay: RUN/recording.rrd, opened with ``rerun RUN/recording.rrd``.
+
+What it holds, on the ``log_time`` timeline (a timestamp when the log's stamps
+are Unix times, else a duration from zero):
+
+- ``world``: the local ENU frame, z up;
+- ``world/vehicle``: the body pose at every pose message; ``world/trajectory``:
+  the flown path (decimated to :data:`TRAJECTORY_STEP_S`, logged at the end);
+- ``world/camera``: the camera pose at each frame and its frustum (a pinhole
+  with the log's intrinsics); ``world/camera/image``: the images (``--images``)
+  with ``detections`` (the boxes as logged, grey) and ``tracks`` (the
+  registered SORT tracks passed to the points tracker, labelled with their id);
+- ``world/targets/<id>/points``: each target's points whenever they change,
+  coloured by state; ``world/targets/<id>/b_cylinder``: its b-cylinder once
+  converged.
+
+The recorder is fed by the pipeline (:class:`~pbrcli.pipeline.replay.Replay`);
+stages never call Rerun. The file is written to a temporary name and renamed
+when the recorder closes, like every pbrmap output.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import uuid
+from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbrcli.data import Image
+from pbrcli.geometry.camera import CameraModel
+from pbrcli.geometry.se3 import matrix_to_quat
+from pbrcli.io.atomic import atomic_path
+from pbrcli.pipeline.frames import Frame
+
+FloatArray = NDArray[np.float64]
+
+#: RGB colour of a target's points per state.
+STATE_COLOURS: dict[str, tuple[int, int, int]] = {
+    "tracking": (255, 200, 0),
+    "converging": (255, 120, 0),
+    "converged": (0, 200, 80),
+    "mapped": (0, 140, 255),
+    "deregistered": (140, 140, 140),
+}
+
+#: Spacing (s) of the trajectory polyline's vertices.
+TRAJECTORY_STEP_S = 0.5
+
+#: Stamps above this (s) are taken as Unix times.
+UNIX_TIME_FLOOR = 1e8
+
+BCylinderOf = Callable[[Any], Mapping[str, Any] | None]
+
+
+def _state_name(target: Any) -> str:
+    s = getattr(target, "state", "tracking")
+    return str(getattr(s, "value", s))
+
+
+class RerunRecorder:
+    """Writes a replay's recording to ``path`` (an .rrd file) without a viewer.
+
+    Parameters
+    ----------
+    path : Path
+        Final file name (``RUN/recording.rrd``).
+    start : float
+        The log's first stamp (s); picks a timestamp or a duration timeline.
+    recording_id : str
+        Stable id, so that re-recording one log gives the same id.
+    b_cylinder_of : callable, optional
+        ``target -> {"centre": [x, y], "z_min", "z_max", "radius"}`` or None.
+    """
+
+    def __init__(self, path: str | Path, start: float = 0.0, recording_id: str = "pbrmap-replay",
+                 b_cylinder_of: BCylinderOf | None = None) -> None:
+        import rerun as rr
+
+        self._rr = rr
+        self._unix = start > UNIX_TIME_FLOOR
+        self._atomic = atomic_path(path)
+        self._tmp = self._atomic.__enter__()
+        rid = str(uuid.uuid5(uuid.NAMESPACE_URL, f"pbrmap:{recording_id}"))
+        self.rec = rr.RecordingStream("pbrmap", recording_id=rid, send_properties=False)
+        # the built-in wall-clock timelines would make the file differ on every run
+        self.rec.set_log_time_enabled(False)
+        self.rec.set_log_tick_enabled(False)
+        self.rec.save(self._tmp)
+        self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self._b_cylinder_of = b_cylinder_of
+        self._camera_logged: CameraModel | None = None
+        self._trajectory: list[FloatArray] = []
+        self._last_traj_t = -np.inf
+        self._closed = False
+        self.frames_logged = 0
+
+    def _time(self, t: float) -> None:
+        if self._unix:
+            self.rec.set_time("log_time", timestamp=float(t))
+        else:
+            self.rec.set_time("log_time", duration=float(t))
+
+    def pose(self, t: float, T_w_b: FloatArray) -> None:
+        """The vehicle pose at stamp ``t`` (s)."""
+        rr = self._rr
+        self._time(t)
+        self.rec.log("world/vehicle", rr.Transform3D(translation=T_w_b[:3, 3], quaternion=matrix_to_quat(T_w_b[:3, :3])))
+        if t - self._last_traj_t >= TRAJECTORY_STEP_S:
+            self._trajectory.append(np.array(T_w_b[:3, 3], dtype=np.float32))
+            self._last_traj_t = t
+
+    def _pinhole(self, camera: CameraModel) -> None:
+        rr = self._rr
+        if self._camera_logged is camera:
+            return
+        self.rec.log("world/camera", rr.Pinhole(
+            image_from_camera=np.asarray(camera.K, dtype=np.float32), width=camera.width,
+            height=camera.height, camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=2.0), static=True)
+        self._camera_logged = camera
+
+    def frame(self, frame: Frame, track_ids: NDArray[np.int64], tracked_boxes: FloatArray) -> None:
+        """One frame: camera pose, raw boxes, and the tracked boxes with their ids."""
+        rr = self._rr
+        self._time(frame.t)
+        self._pinhole(frame.camera)
+        T = frame.T_w_c
+        self.rec.log("world/camera", rr.Transform3D(translation=T[:3, 3], quaternion=matrix_to_quat(T[:3, :3])))
+        raw = np.asarray(frame.raw_boxes, dtype=np.float32).reshape(-1, 4)
+        raw = raw[np.all(np.isfinite(raw), axis=1)]
+        self.rec.log("world/camera/image/detections", rr.Boxes2D(
+            array=raw, array_format=rr.Box2DFormat.XYXY, colors=(180, 180, 180)))
+        ids = [int(i) for i in track_ids]
+        self.rec.log("world/camera/image/tracks", rr.Boxes2D(
+            array=np.asarray(tracked_boxes, dtype=np.float32).reshape(-1, 4), array_format=rr.Box2DFormat.XYXY,
+            labels=[f"track {i}" for i in ids], class_ids=ids))
+        self.frames_logged += 1
+
+    def image(self, image: Image) -> None:
+        """A colour image (RGB uint8) at its stamp."""
+        rr = self._rr
+        self._time(image.t)
+        if image.is_depth:
+            self.rec.log("world/camera/depth", rr.DepthImage(image.pixels, meter=1.0))
+        else:
+            self.rec.log("world/camera/image", rr.Image(image.pixels))
+
+    def targets(self, t: float, targets: Mapping[int, Any], changed: Iterable[int]) -> None:
+        """Points (coloured by state) and b-cylinders of the targets that changed at ``t`` (s)."""
+        rr = self._rr
+        self._time(t)
+        for tid in changed:
+            target = targets.get(tid)
+            if target is None:
+                continue
+            state = _state_name(target)
+            pts = np.asarray(getattr(target, "points", np.empty((0, 3))), dtype=np.float32).reshape(-1, 3)
+            self.rec.log(f"world/targets/{tid}/points", rr.Points3D(
+                pts, colors=STATE_COLOURS.get(state, (255, 255, 255)), radii=0.03))
+            cyl = self._b_cylinder_of(target) if (
+                self._b_cylinder_of is not None and state in ("converged", "mapped")) else None
+            if cyl is not None:
+                height = float(cyl["z_max"]) - float(cyl["z_min"])
+                cx, cy = (float(v) for v in cyl["centre"])
+                self.rec.log(f"world/targets/{tid}/b_cylinder", rr.Cylinders3D(
+                    lengths=[height], radii=[float(cyl["radius"])],
+                    centers=[[cx, cy, float(cyl["z_min"]) + height / 2]],
+                    colors=STATE_COLOURS[state], fill_mode=rr.components.FillMode.MajorWireframe,
+                    labels=[f"PBR {tid}"]))
+            elif state == "deregistered":
+                self.rec.log(f"world/targets/{tid}/b_cylinder", rr.Clear(recursive=False))
+
+    def close(self) -> None:
+        """Log the trajectory, flush and move the file to its final name."""
+        if self._closed:
+            return
+        self._closed = True
+        rr = self._rr
+        if len(self._trajectory) >= 2:
+            self.rec.log("world/trajectory", rr.LineStrips3D([np.stack(self._trajectory)], colors=(255, 255, 255),
+                                                             radii=0.05), static=True)
+        self.rec.flush()
+        self.rec.disconnect()
+        self._atomic.__exit__(None, None, None)
+
+    def abort(self) -> None:
+        """Drop the recording (the replay failed)."""
+        if self._closed:
+            return
+        self._closed = True
+        with contextlib.suppress(Exception):
+            self.rec.disconnect()
+        with contextlib.suppress(Exception):
+            self._atomic.__exit__(RuntimeError, RuntimeError("aborted"), None)
