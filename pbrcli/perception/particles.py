@@ -1,0 +1,214 @@
+"""The particle-filter arithmetic of 3D points tracking: generation, projection, weighting, resampling.
+
+Pure functions over numpy arrays, vectorised over the m points of a target
+(paper Algorithms 1 and 2). Frames: ``T_w_c`` maps the camera optical frame
+(x right, y down, z forward, m) to the world (local ENU, m); pixels are
+undistorted, ``u = fx x/z + cx``. Boxes are (xmin, ymin, xmax, ymax) px.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbrcli.geometry.camera import CameraModel
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+def box_corners(box: FloatArray) -> FloatArray:
+    """The four corners (4, 2) px of box (xmin, ymin, xmax, ymax), clockwise from the top-left."""
+    x0, y0, x1, y1 = (float(v) for v in box)
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+
+
+def enlarge_box(box: FloatArray, margin_px: float, width: int, height: int) -> FloatArray:
+    """Box grown by ``margin_px`` on each side, clipped to the pixel centres [0, width-1] x [0, height-1]."""
+    x0, y0, x1, y1 = (float(v) for v in box)
+    return np.array([
+        max(x0 - margin_px, 0.0), max(y0 - margin_px, 0.0),
+        min(x1 + margin_px, width - 1.0), min(y1 + margin_px, height - 1.0)])
+
+
+def near_edge(boxes: FloatArray, margin_px: float, width: int, height: int) -> BoolArray:
+    """Which of (N, 4) boxes come closer than ``margin_px`` to the image border (they may cut the rock off).
+
+    The border is the outer pixel centres: column 0 and ``width - 1``, row 0
+    and ``height - 1``.
+    """
+    return np.asarray(
+        (boxes[:, 0] < margin_px) | (boxes[:, 1] < margin_px)
+        | (boxes[:, 2] > width - 1.0 - margin_px) | (boxes[:, 3] > height - 1.0 - margin_px))
+
+
+def depth_range_from_ground(
+    T_w_c: FloatArray, rays_c: FloatArray, ground_z: float, rock_height_max: float,
+    ground_tolerance: float, depth_min: float, depth_max: float,
+) -> tuple[float, float, bool]:
+    """Depth range (m, along camera z) in which a box's rays can meet a rock standing on the ground.
+
+    Each corner ray ``p(d) = o + d R_w_c r`` (r with z = 1, so d is the depth
+    along the camera z axis) crosses the horizontal slab
+    ``ground_z - ground_tolerance <= z <= ground_z + rock_height_max`` for d
+    in some interval; a rock's points lie in that slab. Because a ray's world
+    height per metre of depth is linear in the ray, the rays of every pixel
+    of the box (convex combinations of the corners) cross the slab within
+    ``[min of the corner entries, max of the corner exits]``. That interval,
+    clamped to ``[depth_min, depth_max]``, is returned with True; when no
+    corner ray meets the slab in the allowed range the fixed
+    ``(depth_min, depth_max)`` is returned with False.
+    """
+    oz = float(T_w_c[2, 3])
+    rz = rays_c @ T_w_c[2, :3]  # world height gained per metre of camera depth, (4,)
+    top, bottom = ground_z + rock_height_max, ground_z - ground_tolerance
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a, b = (top - oz) / rz, (bottom - oz) / rz
+    level = np.abs(rz) < 1e-12
+    inside_slab = bottom <= oz <= top
+    lo = np.where(level, 0.0 if inside_slab else math.inf, np.minimum(a, b))
+    hi = np.where(level, math.inf if inside_slab else -math.inf, np.maximum(a, b))
+    lo = np.maximum(lo, 0.0)
+    ok = hi > lo
+    if not np.any(ok):
+        return depth_min, depth_max, False
+    d_min = max(float(lo[ok].min()), depth_min)
+    d_max = min(float(hi[ok].max()), depth_max)
+    if d_min >= d_max:
+        return depth_min, depth_max, False
+    return d_min, d_max, True
+
+
+def generate_points(
+    T_w_c: FloatArray, camera: CameraModel, box: FloatArray, m: int, d_min: float, d_max: float,
+    rng: np.random.Generator,
+) -> FloatArray:
+    """Paper Algorithm 1: m world points (m, 3) spread through the viewing frustum of ``box``.
+
+    The corners' rays ``r_j = K^-1 [u_j, v_j, 1]`` are mixed with random convex
+    weights ``a_j = U_j / sum U`` (U_j ~ U(0, 1)), and the mixed ray (z = 1)
+    is scaled by a depth ``d ~ U(d_min, d_max)`` along the camera z axis:
+    ``p_c = d sum_j a_j r_j``, ``p_w = T_w_c p_c``. Every point therefore
+    projects inside ``box`` (a convex combination of its corners) at a depth
+    in [d_min, d_max]. The result is Fortran-ordered (each coordinate
+    contiguous), the layout the update is fastest on.
+    """
+    rays = camera.rays(box_corners(box))  # (4, 3), z = 1
+    weights = rng.random((4, m))
+    weights /= weights.sum(axis=0)
+    depth = rng.uniform(d_min, d_max, m)
+    points_c = (rays.T @ weights) * depth  # (3, m)
+    return np.asarray((T_w_c[:3, :3] @ points_c + T_w_c[:3, 3:4]).T)
+
+
+def project_T(T_c_w: FloatArray, camera: CameraModel, points_T: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """Pixels ``u`` (m,), ``v`` (m,) of world points given as (3, m) rows, seen by camera ``T_c_w``, and ``z > 0``.
+
+    ``p_c = R_c_w p + t_c_w``, ``u = fx x/z + cx``, ``v = fy y/z + cy``.
+    Points behind the camera get finite dummy pixels and False: callers must
+    mask them (they never count as inside a box).
+    """
+    pc = T_c_w[:3, :3] @ points_T
+    pc += T_c_w[:3, 3:4]
+    z = pc[2]
+    in_front = z > 1e-9
+    inv_z = 1.0 / np.where(in_front, z, 1.0)
+    K = camera.K
+    u = pc[0] * inv_z
+    u *= K[0, 0]
+    u += K[0, 2]
+    v = pc[1] * inv_z
+    v *= K[1, 1]
+    v += K[1, 2]
+    return u, v, in_front
+
+
+def project(T_c_w: FloatArray, camera: CameraModel, points: FloatArray) -> tuple[FloatArray, BoolArray]:
+    """Pixels (m, 2) of world points (m, 3) seen by the camera ``T_c_w`` (world -> optical), and ``z > 0``."""
+    u, v, in_front = project_T(T_c_w, camera, points.T)
+    return np.stack([u, v], axis=1), in_front
+
+
+def inside_boxes(uv: FloatArray, in_front: BoolArray, boxes: FloatArray) -> BoolArray:
+    """(N, m) mask: point j projects inside box i (closed box) and lies in front of the camera."""
+    u, v = uv[None, :, 0], uv[None, :, 1]
+    return np.asarray(
+        (u >= boxes[:, 0:1]) & (u <= boxes[:, 2:3]) & (v >= boxes[:, 1:2]) & (v <= boxes[:, 3:4]) & in_front[None, :])
+
+
+def count_inside(T_c_w: FloatArray, camera: CameraModel, points: FloatArray, boxes: FloatArray) -> NDArray[np.int64]:
+    """(N,) number of the (m, 3) world points that project inside each of (N, 4) boxes from in front of the camera."""
+    u, v, in_front = project_T(T_c_w, camera, points.T)
+    inside = ((u >= boxes[:, 0:1]) & (u <= boxes[:, 2:3]) & (v >= boxes[:, 1:2]) & (v <= boxes[:, 3:4])
+              & in_front)
+    return np.asarray(inside.sum(axis=1), dtype=np.int64)
+
+
+def observation_weights(
+    u: FloatArray, v: FloatArray, in_front: BoolArray, box: FloatArray, w1: float, w2: float,
+) -> FloatArray:
+    """Paper Algorithm 2 observation model ``f(p|x) = w1 N(p; c_x, S_x) + w2 U_x(p)`` at pixels (u, v), each (m,).
+
+    ``c_x`` is the box centre, ``S_x = diag((w/2)^2, (h/2)^2)`` px^2 from the
+    box width w and height h, ``U_x = 1/(w h)`` inside the box and 0
+    outside. Points behind the camera weigh 0. Units: 1/px^2.
+    """
+    x0, y0, x1, y1 = (float(b) for b in box)
+    bw, bh = x1 - x0, y1 - y0
+    su, sv = 0.5 * bw, 0.5 * bh
+    du = (u - 0.5 * (x0 + x1)) / su
+    dv = (v - 0.5 * (y0 + y1)) / sv
+    # |du| <= 1 and |dv| <= 1 is exactly "inside the box"
+    inside = (np.abs(du) <= 1.0) & (np.abs(dv) <= 1.0)
+    du *= du
+    dv *= dv
+    du += dv
+    du *= -0.5
+    gauss = np.exp(du)
+    gauss *= w1 / (2.0 * math.pi * su * sv)
+    gauss += inside * (w2 / (bw * bh))
+    return np.asarray(np.where(in_front, gauss, 0.0))
+
+
+def systematic_resample(weights: FloatArray, rng: np.random.Generator) -> NDArray[np.intp]:
+    """Indices (m,) of a systematic (low-variance) resampling of m non-negative weights, in increasing order.
+
+    One draw ``u0 ~ U(0, 1)``; sample j takes the point i whose cumulative
+    weight interval ``[C_(i-1), C_i)`` holds ``(u0 + j) W / m`` (W the total
+    weight). Counting the samples below each ``C_i``, ``N_i = ceil(m C_i / W -
+    u0)``, gives point i ``N_i - N_(i-1)`` copies: each point is taken floor
+    or ceil of ``m w_i / W`` times, zero-weight points never. O(m), no search.
+    """
+    m = weights.shape[0]
+    cum = np.cumsum(weights)
+    below = np.ceil(cum * (m / cum[-1]) - rng.random()).astype(np.intp)
+    # rounding can push the trailing counts one past m (or below 0 at the head)
+    np.clip(below, 0, m, out=below)
+    below[-1] = m
+    return np.repeat(np.arange(m), np.diff(below, prepend=0))
+
+
+def update_points(
+    points: FloatArray, T_c_w: FloatArray, camera: CameraModel, box: FloatArray,
+    noise_std: float, w1: float, w2: float, rng: np.random.Generator,
+) -> FloatArray | None:
+    """Paper Algorithm 2: one particle-filter update of (m, 3) world points with one box; None if all weights are 0.
+
+    ``q_i = p_i + e_i``, ``e_i ~ N(0, noise_std^2 I)`` (m); the NOISY points
+    are projected and weighed by :func:`observation_weights` (the authors'
+    code weighs the pre-noise projections, a slip method.md corrects), then
+    resampled by :func:`systematic_resample`. Works on the (3, m) transpose,
+    so a Fortran-ordered (m, 3) input (as :func:`generate_points` and this
+    function return) is the fast case.
+    """
+    noisy = rng.standard_normal((3, points.shape[0]))
+    noisy *= noise_std
+    noisy += points.T
+    u, v, in_front = project_T(T_c_w, camera, noisy)
+    weights = observation_weights(u, v, in_front, box, w1, w2)
+    total = float(weights.sum())
+    if not total > 0.0 or not math.isfinite(total):
+        return None
+    return np.asarray(noisy.take(systematic_resample(weights, rng), axis=1).T)
