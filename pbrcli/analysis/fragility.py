@@ -1,0 +1,195 @@
+"""Fragility of one PBR from its cloud: the numbers a geologist computes by hand.
+
+Pipeline (each step documented in its module, the maths in docs/fragility.md):
+:class:`~pbrcli.analysis.segmentation.Segmenter` (ground, rock, basal
+contact) -> :func:`~pbrcli.analysis.solid.close_underside` ->
+:class:`~pbrcli.analysis.solid.SolidBuilder` (watertight surface, volume,
+centre of mass, principal axes) -> :func:`~pbrcli.analysis.tipping.min_tipping_angle`.
+
+With ``c`` the centre of mass and ``z0`` the contact plane under it, for each
+edge ``e`` of the contact outline seen from above::
+
+    alpha_e = atan(d_e / (c_z - z0)),   alpha = min_e alpha_e,   a_topple = g tan(alpha)
+
+where ``d_e`` is the horizontal distance from the plumb point of ``c`` to
+the edge. The height-to-width ratio is the extent along the principal axis
+nearest vertical over the smaller of the two other extents. The error bar
+repeats the segmentation at half and double the contact tolerance (keeping
+the centre of mass, which barely depends on it) and reports alpha for each.
+A result that could not be computed has a ``status`` other than ``"ok"``, a
+``reason``, and ``None`` for every number: never a made-up alpha.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbrcli.analysis.segmentation import Segmentation, Segmenter
+from pbrcli.analysis.solid import Solid, SolidBuilder, close_underside
+from pbrcli.analysis.tipping import G, alpha_by_direction, contact_outline, min_tipping_angle
+
+FloatArray = NDArray[np.float64]
+
+LABEL_OTHER, LABEL_GROUND, LABEL_PEDESTAL, LABEL_ROCK, LABEL_CONTACT = 0, 1, 2, 3, 4
+
+
+@dataclass(frozen=True)
+class FragilityResult:
+    """The fragility of one PBR; angles in radians, lengths m, mass kg, acceleration m/s^2.
+
+    ``status`` is ``"ok"`` or why not (``"too_sparse"``, ``"no_ground"``,
+    ``"no_base"``, ``"no_volume"``); ``reason`` says it in words. ``labels``
+    (N,) int8 classifies the finite input points (0 other, 1 ground,
+    2 pedestal, 3 rock, 4 contact) and ``points`` are those points.
+    ``direction`` is where the rock tips to (rad from east, counter-clockwise).
+    ``alpha_half_tolerance`` / ``alpha_double_tolerance`` are alpha with the
+    contact tolerance halved and doubled (None where that segmentation fails).
+    """
+
+    status: str
+    reason: str
+    contact_tolerance: float
+    density: float
+    n_points: int
+    points: FloatArray
+    labels: NDArray[np.int8]
+    n_rock_points: int = 0
+    n_contact_points: int = 0
+    on_pedestal: bool = False
+    ground_slope_deg: float | None = None
+    contact_z: float | None = None
+    contact_outline: FloatArray | None = None
+    contact_area: float | None = None
+    surface_method: str | None = None
+    surface_note: str = ""
+    volume: float | None = None
+    mass: float | None = None
+    centre_of_mass: FloatArray | None = None
+    com_height: float | None = None
+    height: float | None = None
+    width_max: float | None = None
+    width_min: float | None = None
+    height_to_width: float | None = None
+    principal_axes: FloatArray | None = None
+    alpha: float | None = None
+    direction: float | None = None
+    plumb_inside: bool | None = None
+    theta: FloatArray | None = None
+    alpha_theta: FloatArray | None = None
+    alpha_half_tolerance: float | None = None
+    alpha_double_tolerance: float | None = None
+
+    @property
+    def ok(self) -> bool:
+        """True when every number was computed."""
+        return self.status == "ok"
+
+    @property
+    def alpha_deg(self) -> float | None:
+        """Minimum tipping angle in degrees."""
+        return None if self.alpha is None else float(np.degrees(self.alpha))
+
+    @property
+    def toppling_acceleration(self) -> float | None:
+        """Quasi-static toppling acceleration ``g tan(alpha)``, m/s^2."""
+        return None if self.alpha is None else float(G * np.tan(self.alpha))
+
+    @property
+    def toppling_acceleration_g(self) -> float | None:
+        """Toppling acceleration in units of g (= tan(alpha))."""
+        return None if self.alpha is None else float(np.tan(self.alpha))
+
+
+def _labels(seg: Segmentation, n: int) -> NDArray[np.int8]:
+    lab = np.zeros(n, dtype=np.int8)
+    for mask, value in ((seg.ground_mask, LABEL_GROUND), (seg.pedestal_mask, LABEL_PEDESTAL),
+                        (seg.rock_mask, LABEL_ROCK), (seg.contact_mask, LABEL_CONTACT)):
+        if mask is not None:
+            lab[mask] = value
+    return lab
+
+
+def _contact_plane_z(seg: Segmentation, xy: FloatArray) -> float:
+    if seg.on_pedestal or seg.ground is None:
+        return float(seg.contact_z)
+    return float(seg.ground.z_at(xy))
+
+
+class FragilityAnalyzer:
+    """Whole per-PBR analysis: segmentation, solid, tipping angle and its error bar.
+
+    Parameters mirror ``Config.analysis``: ``contact_tolerance`` (m),
+    ``density`` (kg/m^3), ``ground_radius`` (m); ``surface`` is the meshing
+    method (``"poisson"`` with convex-hull fallback, or ``"convex_hull"``).
+    """
+
+    def __init__(self, contact_tolerance: float = 0.03, density: float = 2700.0,
+                 ground_radius: float = 1.0, surface: str = "poisson", neck_ratio: float = 0.6,
+                 min_points: int = 200, n_directions: int = 72) -> None:
+        self.tol = contact_tolerance
+        self.density = density
+        self.ground_radius = ground_radius
+        self.neck_ratio = neck_ratio
+        self.min_points = min_points
+        self.n_directions = n_directions
+        self.builder = SolidBuilder(surface)
+
+    def _segmenter(self, tol: float) -> Segmenter:
+        return Segmenter(tol, self.ground_radius, self.neck_ratio, self.min_points)
+
+    def _alpha_at(self, pts: FloatArray, tol: float, com: FloatArray, rng: np.random.Generator,
+                  axis_xy: FloatArray | None) -> float | None:
+        seg = self._segmenter(tol).step(pts, rng, axis_xy)
+        if seg.status != "ok" or seg.contact_mask is None:
+            return None
+        z0 = _contact_plane_z(seg, com[:2])
+        if com[2] <= z0:
+            return None
+        return min_tipping_angle(pts[seg.contact_mask, :2], com, z0).alpha
+
+    def step(self, points: FloatArray, rng: np.random.Generator,
+             axis_xy: FloatArray | None = None) -> FragilityResult:
+        """Analyse one PBR cloud ``points`` (N, 3) m, world ENU, z up, with terrain around it."""
+        pts = np.asarray(points, dtype=float)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        rng_main, rng_half, rng_double = rng.spawn(3)
+        seg = self._segmenter(self.tol).step(pts, rng_main, axis_xy)
+        labels = _labels(seg, len(pts))
+        base = FragilityResult(
+            seg.status, seg.reason, contact_tolerance=self.tol, density=self.density, n_points=len(pts),
+            points=pts, labels=labels, on_pedestal=seg.on_pedestal,
+            ground_slope_deg=None if seg.ground is None else seg.ground.slope_deg)
+        if seg.status != "ok" or seg.rock_mask is None or seg.contact_mask is None:
+            return base
+        rock, contact = pts[seg.rock_mask], pts[seg.contact_mask]
+        outline = contact_outline(contact[:, :2])
+        z_floor = _contact_plane_z(seg, outline.mean(axis=0))
+        try:
+            solid: Solid = self.builder.step(close_underside(rock, outline, z_floor, seg.spacing), seg.spacing)
+        except ValueError as exc:
+            return replace(base, status="no_volume", reason=str(exc))
+        com = solid.centre_of_mass
+        z0 = _contact_plane_z(seg, com[:2])
+        if com[2] <= z0:
+            return replace(base, status="no_volume", reason="the centre of mass is not above the contact")
+        tip = min_tipping_angle(contact[:, :2], com, z0)
+        theta, alpha_theta = alpha_by_direction(tip, com, z0, self.n_directions)
+        x, y = outline[:, 0], outline[:, 1]
+        area = 0.5 * float(np.abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+        height, w_max, w_min = (float(e) for e in solid.extents)
+        return replace(
+            base,
+            n_rock_points=int(seg.rock_mask.sum()), n_contact_points=len(contact),
+            contact_z=z0, contact_outline=outline, contact_area=area,
+            surface_method=solid.method, surface_note=solid.note,
+            volume=solid.volume, mass=solid.volume * self.density, centre_of_mass=com,
+            com_height=float(com[2] - z0), height=height, width_max=w_max, width_min=w_min,
+            height_to_width=height / w_min if w_min > 0 else None, principal_axes=solid.axes,
+            alpha=tip.alpha, direction=tip.direction, plumb_inside=tip.plumb_inside,
+            theta=theta, alpha_theta=alpha_theta,
+            alpha_half_tolerance=self._alpha_at(pts, 0.5 * self.tol, com, rng_half, axis_xy),
+            alpha_double_tolerance=self._alpha_at(pts, 2.0 * self.tol, com, rng_double, axis_xy),
+        )

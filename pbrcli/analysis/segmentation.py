@@ -1,0 +1,305 @@
+"""Segmentation of one PBR cloud: local ground, balanced rock, basal contact.
+
+The input is the reconstruction of one target in the world (local ENU) frame,
+z up, with the terrain around its base. The rule, in four steps (all lengths
+in metres):
+
+1. **Axis.** The rock's vertical axis passes through ``axis_xy`` when the
+   caller knows it (the b-cylinder centre), else through the xy centroid of
+   the points in the upper half of the cloud's z range (terrain is low, the
+   rock is high). ``r_rock`` is the largest horizontal distance of those
+   upper points from the axis.
+2. **Ground.** Candidates are the points whose horizontal distance from the
+   axis lies in ``[r_rock, r_rock + ground_radius]`` (a ring around the base;
+   the inner part is widened to all points if the ring is too thin). A plane
+   ``n . p + d = 0`` (``n`` unit, ``n_z > 0``, at most ``max_slope_deg`` from
+   horizontal) is fitted by RANSAC with inlier band ``contact_tolerance / 2``
+   and refined by least squares (SVD) on its inliers. It must be a surface
+   around the rock: at least 30 inliers beyond ``r_rock``, in at least 4 of
+   12 sectors of 30 degrees around the axis (else ``"no_ground"``). ``h(p) = n . p + d`` is
+   the height above the ground; points with ``h <= contact_tolerance / 2``
+   are ground.
+3. **Rock.** Points with ``h > contact_tolerance / 2`` are linked when closer
+   than ``link_factor`` times the median point spacing; the largest connected
+   part is the standing body. Its horizontal width profile (square root of the
+   convex-hull area of thin z slices) is searched for a *neck*: an inner slice
+   narrower than ``neck_ratio`` times the widest slice both below and above
+   it. Where there is one, the body is a balanced rock on a pedestal, cut by
+   the horizontal plane through the neck; otherwise the rock rests on the
+   ground.
+4. **Basal contact.** The rock points less than ``contact_tolerance`` above
+   the contact plane (the ground, or the neck plane), or, where the lowest
+   rock point is a little higher, within ``contact_tolerance / 2`` of that
+   lowest point: seen from above, their convex hull is the contact outline.
+   A rock whose lowest point is more than ``max_base_gap`` above the contact
+   band has no visible base.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import ConvexHull, QhullError, cKDTree
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class GroundPlane:
+    """The plane ``normal . p + offset = 0`` (``normal`` unit, pointing up)."""
+
+    normal: FloatArray
+    offset: float
+    n_inliers: int
+
+    def height(self, points: FloatArray) -> FloatArray:
+        """Signed height (m) of ``points`` (N, 3) above the plane, along its normal."""
+        return np.asarray(points, dtype=float) @ self.normal + self.offset
+
+    def z_at(self, xy: FloatArray) -> FloatArray:
+        """The plane's z (m) below the horizontal positions ``xy`` (N, 2) or (2,)."""
+        xy = np.asarray(xy, dtype=float)
+        n = self.normal
+        return np.asarray(-(self.offset + xy[..., 0] * n[0] + xy[..., 1] * n[1]) / n[2])
+
+    @property
+    def slope_deg(self) -> float:
+        """Slope of the ground from horizontal, degrees."""
+        return float(np.degrees(np.arccos(np.clip(self.normal[2], -1.0, 1.0))))
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """Labels of one PBR cloud and its basal contact.
+
+    ``status`` is ``"ok"`` or the reason there is no contact (``"too_sparse"``,
+    ``"no_ground"``, ``"no_base"``), with ``reason`` in words. Masks index the
+    input points. ``contact_z`` is the z (m) of the contact plane at the
+    axis: the ground under the rock, or the neck plane on a pedestal.
+    """
+
+    status: str
+    reason: str
+    axis_xy: FloatArray
+    spacing: float
+    ground: GroundPlane | None = None
+    ground_mask: BoolArray | None = None
+    rock_mask: BoolArray | None = None
+    pedestal_mask: BoolArray | None = None
+    contact_mask: BoolArray | None = None
+    contact_z: float = float("nan")
+    on_pedestal: bool = False
+
+
+def point_spacing(points: FloatArray, sample: int = 3000) -> float:
+    """Median nearest-neighbour distance (m) over at most ``sample`` evenly chosen points."""
+    pts = np.asarray(points, dtype=float)
+    if len(pts) < 2:
+        return float("nan")
+    tree = cKDTree(pts)
+    idx = np.linspace(0, len(pts) - 1, min(sample, len(pts))).astype(int)
+    d, _ = tree.query(pts[idx], k=2)
+    return float(np.median(d[:, 1]))
+
+
+def fit_ground_plane(candidates: FloatArray, tolerance: float, rng: np.random.Generator,
+                     max_slope_deg: float = 30.0, iterations: int = 256) -> GroundPlane | None:
+    """RANSAC plane through ``candidates`` (N, 3), refined by least squares on its inliers.
+
+    Each trial plane goes through three random candidates; planes steeper
+    than ``max_slope_deg`` are discarded (a rock face is not ground); the
+    plane with most points within ``tolerance`` (m) wins and is refitted as
+    the SVD plane of its inliers, twice. ``None`` when no plane has at least
+    three inliers.
+    """
+    pts = np.asarray(candidates, dtype=float)
+    if len(pts) < 3:
+        return None
+    tri = pts[rng.integers(0, len(pts), size=(iterations, 3))]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(normal, axis=1)
+    ok = norm > 1e-12
+    normal = normal[ok] / norm[ok, None]
+    normal *= np.sign(normal[:, 2:3] + 1e-300)
+    keep = normal[:, 2] >= np.cos(np.radians(max_slope_deg))
+    normal, base = normal[keep], tri[ok][keep, 0]
+    if len(normal) == 0:
+        return None
+    offset = -np.einsum("ij,ij->i", normal, base)
+    counts = (np.abs(pts @ normal.T + offset) <= tolerance).sum(axis=0)
+    best = int(np.argmax(counts))
+    n, d = normal[best], float(offset[best])
+    for _ in range(2):
+        inl = pts[np.abs(pts @ n + d) <= tolerance]
+        if len(inl) < 3:
+            return None
+        centre = inl.mean(axis=0)
+        _, _, vt = np.linalg.svd(inl - centre, full_matrices=False)
+        n = vt[2] * np.sign(vt[2, 2] + 1e-300)
+        d = float(-n @ centre)
+    n_in = int((np.abs(pts @ n + d) <= tolerance).sum())
+    return GroundPlane(normal=n, offset=d, n_inliers=n_in)
+
+
+def largest_component(points: FloatArray, link: float) -> BoolArray:
+    """Mask of the largest set of ``points`` joined by links shorter than ``link`` (m)."""
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, dtype=bool)
+    pairs = cKDTree(points).query_pairs(link, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    return np.asarray(labels == np.argmax(np.bincount(labels)))
+
+
+def width_profile(points: FloatArray, slice_height: float, min_points: int = 6) -> tuple[FloatArray, FloatArray]:
+    """Horizontal width along z: slice centres (m) and sqrt(convex-hull area) of each slice (m).
+
+    Slices with fewer than ``min_points`` points or no area give NaN.
+    """
+    z = points[:, 2]
+    edges = np.arange(z.min(), z.max() + slice_height, slice_height)
+    which = np.clip(np.digitize(z, edges) - 1, 0, len(edges) - 2) if len(edges) > 1 else np.zeros(len(z), int)
+    centres = 0.5 * (edges[:-1] + edges[1:]) if len(edges) > 1 else np.array([z.mean()])
+    widths = np.full(len(centres), np.nan)
+    for k in range(len(centres)):  # a few dozen slices: the loop is over slices, not points
+        xy = points[which == k, :2]
+        if len(xy) >= min_points:
+            try:
+                widths[k] = np.sqrt(ConvexHull(xy).volume)  # 2-D hull "volume" is its area
+            except QhullError:
+                pass
+    return centres, widths
+
+
+def find_neck(centres: FloatArray, widths: FloatArray, neck_ratio: float,
+              margin: int = 2) -> int | None:
+    """Index of the narrowest inner slice that is below ``neck_ratio`` of the widest on both sides."""
+    best, best_ratio = None, neck_ratio
+    n = len(widths)
+    for k in range(margin, n - margin):
+        if not np.isfinite(widths[k]):
+            continue
+        below, above = widths[:k], widths[k + 1:]
+        if not (np.isfinite(below).any() and np.isfinite(above).any()):
+            continue
+        ratio = widths[k] / min(np.nanmax(below), np.nanmax(above))
+        if ratio < best_ratio:
+            best, best_ratio = k, ratio
+    return best
+
+
+class Segmenter:
+    """Split a PBR cloud into ground, pedestal, balanced rock and basal contact.
+
+    Parameters
+    ----------
+    contact_tolerance : float
+        Width (m) of the ground's inlier band and of the contact band.
+    ground_radius : float
+        Width (m) of the ring around the rock in which the ground is fitted.
+    neck_ratio : float
+        A slice narrower than this fraction of the widest slices above and
+        below it is a neck (rock on a pedestal).
+    min_points : int
+        Clouds with fewer points are too sparse to analyse.
+    max_base_gap : float
+        The rock's lowest point may be at most this (m) above the top of the
+        ground band; higher means the base was not seen.
+    link_factor : float
+        Points closer than ``link_factor * spacing`` belong to one body.
+    """
+
+    def __init__(self, contact_tolerance: float = 0.03, ground_radius: float = 1.0,
+                 neck_ratio: float = 0.6, min_points: int = 200, max_base_gap: float = 0.10,
+                 link_factor: float = 3.0) -> None:
+        self.tol = contact_tolerance
+        self.ground_radius = ground_radius
+        self.neck_ratio = neck_ratio
+        self.min_points = min_points
+        self.max_base_gap = max_base_gap
+        self.link_factor = link_factor
+
+    def step(self, points: FloatArray, rng: np.random.Generator,
+             axis_xy: FloatArray | None = None) -> Segmentation:
+        """Segment ``points`` (N, 3) m, world ENU; ``rng`` drives RANSAC."""
+        pts = np.asarray(points, dtype=float)
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        nan_xy = np.full(2, np.nan)
+        if len(pts) < self.min_points:
+            return Segmentation("too_sparse", f"{len(pts)} points, fewer than {self.min_points}", nan_xy, float("nan"))
+        spacing = point_spacing(pts)
+        z_lo, z_hi = float(pts[:, 2].min()), float(pts[:, 2].max())
+        upper = pts[pts[:, 2] >= 0.5 * (z_lo + z_hi)]
+        axis = np.asarray(axis_xy, dtype=float) if axis_xy is not None else upper[:, :2].mean(axis=0)
+        radial = np.linalg.norm(pts[:, :2] - axis, axis=1)
+        r_rock = float(np.linalg.norm(upper[:, :2] - axis, axis=1).max())
+        ring = (radial >= r_rock) & (radial <= r_rock + self.ground_radius)
+        if ring.sum() < 30:
+            ring = radial <= r_rock + self.ground_radius
+        half = 0.5 * self.tol
+        ground = fit_ground_plane(pts[ring], half, rng)
+        if ground is None or ground.n_inliers < max(30, 0.02 * len(pts)):
+            return Segmentation("no_ground", "no ground plane found around the rock "
+                                f"(ring {r_rock:.2f}..{r_rock + self.ground_radius:.2f} m from the axis)",
+                                axis, spacing, ground)
+        h = ground.height(pts)
+        ground_mask = h <= half
+        # The ground must be a surface around the rock, not a band of its own sides.
+        outside = (np.abs(h) <= half) & (radial > r_rock + 3.0 * spacing)
+        sectors = np.unique(np.floor((np.arctan2(*(pts[outside, :2] - axis).T[::-1]) + np.pi) / (np.pi / 6)))
+        if outside.sum() < 30 or len(sectors) < 4:
+            return Segmentation("no_ground", f"no ground surface around the rock ({int(outside.sum())} ground "
+                                f"points beyond {r_rock:.2f} m from the axis, {len(sectors)} of 12 sectors)",
+                                axis, spacing, ground)
+        above_idx = np.flatnonzero(~ground_mask)
+        if len(above_idx) < self.min_points // 4:
+            return Segmentation("too_sparse", f"only {len(above_idx)} points stand above the ground",
+                                axis, spacing, ground, ground_mask)
+        body = above_idx[largest_component(pts[above_idx], self.link_factor * spacing)]
+        body_pts = pts[body]
+        rock_mask = np.zeros(len(pts), dtype=bool)
+        pedestal_mask = np.zeros(len(pts), dtype=bool)
+        height = float(body_pts[:, 2].max() - body_pts[:, 2].min())
+        slice_h = max(2.0 * spacing, height / 40.0)
+        centres, widths = width_profile(body_pts, slice_h)
+        neck = find_neck(centres, widths, self.neck_ratio)
+        if neck is not None:
+            neck_z = float(centres[neck])
+            rock_mask[body[body_pts[:, 2] > neck_z]] = True
+            pedestal_mask[body[body_pts[:, 2] <= neck_z]] = True
+            base = pts[:, 2] - neck_z
+            contact_z = neck_z
+            gap_ok = True
+        else:
+            rock_mask[body] = True
+            base = h
+            contact_z = float(ground.z_at(pts[rock_mask, :2].mean(axis=0)))
+            gap = float(h[rock_mask].min()) - self.tol
+            gap_ok = gap <= self.max_base_gap
+            if not gap_ok:
+                return Segmentation("no_base", f"the rock's lowest point is {gap:.2f} m above the ground band: "
+                                    "its base was not reconstructed", axis, spacing, ground, ground_mask,
+                                    rock_mask, pedestal_mask, None, contact_z)
+        low = float(base[rock_mask].min())
+        contact_mask = rock_mask & (base <= max(self.tol, low + half))
+        n_contact = int(contact_mask.sum())
+        if n_contact < 3 or _collinear(pts[contact_mask, :2]):
+            return Segmentation("no_base", f"{n_contact} contact points within {self.tol} m: no contact area",
+                                axis, spacing, ground, ground_mask, rock_mask, pedestal_mask, contact_mask,
+                                contact_z, neck is not None)
+        return Segmentation("ok", "", axis, spacing, ground, ground_mask, rock_mask, pedestal_mask,
+                            contact_mask, contact_z, neck is not None)
+
+
+def _collinear(xy: FloatArray) -> bool:
+    try:
+        ConvexHull(xy)
+    except QhullError:
+        return True
+    return False

@@ -1,0 +1,134 @@
+"""Fragility analysis on synthetic solids with known answers (clean clouds, 1.2 cm spacing)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from analysis_shapes import (
+    box,
+    cone,
+    cylinder,
+    exact_alpha,
+    exact_mass_properties,
+    sample_cloud,
+    tilted_box,
+)
+
+from pbrcli.analysis.fragility import (
+    LABEL_CONTACT,
+    LABEL_GROUND,
+    FragilityAnalyzer,
+    FragilityResult,
+)
+from pbrcli.analysis.tipping import G
+
+SHAPES = {
+    # name: (vertices, alpha tolerance in degrees, reason for the tolerance)
+    "box": (box(0.5, 0.5, 1.5), 0.5),
+    "cylinder": (cylinder(0.3, 1.0), 0.5),
+    # A smooth outline sampled by a finite band: the hull's shortest apothem
+    # and the band's height bias alpha low by ~0.7 deg at this density.
+    "cone": (cone(0.4, 1.2), 1.0),
+    # A face leaning out over the contact: the band's top sits further out.
+    "tilted_box": (tilted_box(0.6, 0.4, 1.2, 15.0, 0.1), 1.0),
+}
+
+
+def analyse(vertices: np.ndarray, surface: str = "convex_hull", seed: int = 1,
+            offset: np.ndarray | None = None, **kw: float) -> FragilityResult:
+    cloud = sample_cloud(vertices, np.random.default_rng(seed), offset=offset)
+    return FragilityAnalyzer(surface=surface, **kw).step(cloud, np.random.default_rng(0))  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("name", list(SHAPES))
+def test_alpha_volume_and_centre_of_mass_of_known_shapes(name: str) -> None:
+    vertices, tol_deg = SHAPES[name]
+    r = analyse(vertices)
+    assert r.ok, r.reason
+    assert r.alpha_deg == pytest.approx(np.degrees(exact_alpha(vertices)), abs=tol_deg)
+    volume, com = exact_mass_properties(vertices)
+    assert r.volume == pytest.approx(volume, rel=0.02)
+    assert r.centre_of_mass is not None
+    np.testing.assert_allclose(r.centre_of_mass, com, atol=0.006)
+    assert r.mass == pytest.approx(r.volume * 2700.0)
+    assert r.toppling_acceleration == pytest.approx(G * np.tan(r.alpha))
+
+
+def test_box_is_18_43_degrees_and_three_times_taller_than_wide() -> None:
+    r = analyse(box(0.5, 0.5, 1.5))
+    assert r.alpha_deg == pytest.approx(18.43, abs=0.5)
+    assert r.com_height == pytest.approx(0.75, abs=0.005)
+    assert r.height_to_width == pytest.approx(3.0, abs=0.05)
+    assert r.contact_area == pytest.approx(0.25, rel=0.03)
+    assert r.plumb_inside
+    # The error bar exists and brackets a sane range for a flat-bottomed box.
+    assert r.alpha_half_tolerance is not None and r.alpha_double_tolerance is not None
+    assert abs(np.degrees(r.alpha_double_tolerance) - 18.43) < 1.0
+
+
+def test_poisson_surface_matches_the_box() -> None:
+    r = analyse(box(0.5, 0.5, 1.5), surface="poisson")
+    assert r.surface_method in ("poisson", "convex_hull")
+    assert r.volume == pytest.approx(0.375, rel=0.03)
+    assert r.alpha_deg == pytest.approx(18.43, abs=0.5)
+
+
+def test_result_does_not_depend_on_where_the_rock_is() -> None:
+    here = analyse(box(0.5, 0.5, 1.5))
+    there = analyse(box(0.5, 0.5, 1.5), offset=np.array([120.0, -40.0, 7.5]))
+    assert there.alpha == pytest.approx(here.alpha, abs=1e-6)
+    assert there.com_height == pytest.approx(here.com_height, abs=1e-6)
+
+
+def test_tilted_box_tips_towards_its_lean() -> None:
+    r = analyse(tilted_box(0.6, 0.4, 1.2, 15.0, 0.1))
+    assert r.direction is not None
+    # Tilted about +y with positive angle: the top moves to +x, the rock tips towards +x.
+    assert np.cos(r.direction) > 0.99
+
+
+def test_labels_mark_ground_and_contact() -> None:
+    r = analyse(cylinder(0.3, 1.0))
+    g = r.points[r.labels == LABEL_GROUND]
+    c = r.points[r.labels == LABEL_CONTACT]
+    assert np.abs(g[:, 2]).max() <= 0.015 + 1e-9
+    assert len(c) > 20 and c[:, 2].max() <= 0.031
+    assert np.linalg.norm(c[:, :2], axis=1).min() > 0.28  # the contact ring is on the rock's side
+
+
+def test_too_sparse_cloud_gives_a_status_not_an_alpha() -> None:
+    cloud = sample_cloud(box(0.5, 0.5, 1.5), np.random.default_rng(0), rock_spacing=0.2, ground_spacing=0.4)
+    r = FragilityAnalyzer().step(cloud, np.random.default_rng(0))
+    assert r.status == "too_sparse" and r.alpha is None and r.volume is None and r.reason
+
+
+def test_rock_without_ground_has_no_alpha() -> None:
+    cloud = sample_cloud(box(0.5, 0.5, 1.5), np.random.default_rng(0), ground_margin=0.0)
+    cloud = cloud[cloud[:, 2] > 0.2]  # the rock alone, cropped above its base
+    r = FragilityAnalyzer(surface="convex_hull").step(cloud, np.random.default_rng(0))
+    assert r.status in ("no_ground", "no_base") and r.alpha is None
+
+
+def test_rock_whose_base_was_not_seen_has_no_alpha() -> None:
+    cloud = sample_cloud(box(0.5, 0.5, 1.5), np.random.default_rng(0))
+    keep = (cloud[:, 2] < 0.01) | (cloud[:, 2] > 0.4)  # ground, and the rock from 0.4 m up
+    r = FragilityAnalyzer(surface="convex_hull").step(cloud[keep], np.random.default_rng(0))
+    assert r.status == "no_base" and r.alpha is None and "base" in r.reason
+
+
+def test_rock_on_a_pedestal_is_cut_at_the_neck() -> None:
+    rng = np.random.default_rng(3)
+    pedestal = sample_cloud(box(0.8, 0.8, 0.6), rng)
+    neck = sample_cloud(box(0.2, 0.2, 0.1), rng, ground_margin=0.0)
+    neck = neck[neck[:, 2] > 0.0] + [0, 0, 0.6]
+    rock = sample_cloud(box(0.6, 0.6, 0.9), rng, ground_margin=0.0)
+    rock = rock[rock[:, 2] > 0.0] + [0, 0, 0.7]
+    # The overhang's underside, seen from the side below it, outside the neck.
+    under = rng.uniform(-0.3, 0.3, size=(3000, 2))
+    under = under[np.abs(under).max(axis=1) > 0.1]
+    cloud = np.vstack([pedestal, neck, rock, np.column_stack([under, np.full(len(under), 0.7)])])
+    r = FragilityAnalyzer(surface="convex_hull").step(cloud, np.random.default_rng(0))
+    assert r.ok, r.reason
+    assert r.on_pedestal
+    assert r.contact_z is not None and 0.6 < r.contact_z < 0.72
+    assert r.centre_of_mass is not None and r.centre_of_mass[2] > 0.9
