@@ -17,6 +17,7 @@ the thresholded IoU matrix is not already one-to-one.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,7 +30,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-# Columns of the integer track table.
+# Rows of the integer track table.
 _ID, _SINCE_UPDATE, _HIT_STREAK = 0, 1, 2
 
 
@@ -109,14 +110,21 @@ def iou_matrix(a: FloatArray, b: FloatArray) -> FloatArray:
     -------
     (N, M) float64
     """
-    ax0, ay0, ax1, ay1 = (a[:, k : k + 1] for k in range(4))
-    bx0, by0, bx1, by1 = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
-    iw = np.minimum(ax1, bx1) - np.maximum(ax0, bx0)
-    np.maximum(iw, 0.0, out=iw)
-    ih = np.minimum(ay1, by1) - np.maximum(ay0, by0)
-    np.maximum(ih, 0.0, out=ih)
-    inter = iw * ih
-    union = ((ax1 - ax0) * (ay1 - ay0) + (bx1 - bx0) * (by1 - by0)) - inter
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    return _iou(a, b, area_a, area_b)
+
+
+def _iou(a: FloatArray, b: FloatArray, area_a: FloatArray, area_b: FloatArray) -> FloatArray:
+    """:func:`iou_matrix` with the areas given (the tracker has them already)."""
+    a3 = a[:, None, :]
+    b3 = b[None, :, :]
+    wh = np.minimum(a3[..., 2:4], b3[..., 2:4])
+    wh -= np.maximum(a3[..., 0:2], b3[..., 0:2])
+    np.maximum(wh, 0.0, out=wh)
+    inter = wh[..., 0] * wh[..., 1]
+    union = area_a[:, None] + area_b
+    union -= inter
     with np.errstate(invalid="ignore", divide="ignore"):
         return inter / union
 
@@ -147,10 +155,12 @@ def associate(iou: FloatArray, threshold: float) -> tuple[IntArray, IntArray]:
         # keeps pairs exactly at the threshold, so only skip when none exist.
         if above.any() or not (iou >= threshold).any():
             d, t = np.nonzero(above)
-            return d.astype(np.int64), t.astype(np.int64)
-    d, t = linear_sum_assignment(np.nan_to_num(iou, nan=0.0), maximize=True)
+            return d, t
+    # A zero-area pair gives 0/0; the solver refuses NaN, and such a pair is no match.
+    cost = np.nan_to_num(iou, nan=0.0) if np.isnan(iou).any() else iou
+    d, t = linear_sum_assignment(cost, maximize=True)
     keep = iou[d, t] >= threshold
-    return d[keep].astype(np.int64), t[keep].astype(np.int64)
+    return d[keep], t[keep]
 
 
 class SortTracker:
@@ -194,13 +204,14 @@ class SortTracker:
         self.report_startup_frames = bool(report_startup_frames)
         self.frame_count = 0
         self.next_id = int(first_id)
-        self._rows = np.empty((0, kalman.ROW_WIDTH))
-        self._counts = np.empty((0, 3), dtype=np.int64)
+        # Field-major: column j of both tables is track j, in creation order.
+        self._table = np.empty((kalman.N_ROWS, 0))
+        self._counts = np.empty((3, 0), dtype=np.int64)
 
     @property
     def n_tracks(self) -> int:
         """Number of live tracks (registered or not, matched or coasting)."""
-        return int(self._rows.shape[0])
+        return int(self._table.shape[1])
 
     def step(self, boxes: FloatArray, scores: FloatArray | None = None) -> TrackedBoxes:
         """Advance one frame with this frame's detections.
@@ -219,61 +230,97 @@ class SortTracker:
         """
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         n_det = boxes.shape[0]
+        if scores is not None:
+            scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+            if scores.shape[0] != n_det:
+                raise ValueError(f"{n_det} boxes but {scores.shape[0]} scores")
         self.frame_count += 1
-        rows, counts = self._rows, self._counts
+        table, counts = self._table, self._counts
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return self._step(boxes, scores, table, counts)
 
-        kalman.predict(rows)
-        streak = counts[:, _HIT_STREAK]
-        streak[counts[:, _SINCE_UPDATE] > 0] = 0
-        counts[:, _SINCE_UPDATE] += 1
-        predicted = kalman.states_to_boxes(rows)
-        bad = np.isnan(predicted).any(axis=1)
-        if bad.any():
-            rows, counts, predicted = rows[~bad], counts[~bad], predicted[~bad]
+    def _step(self, boxes: FloatArray, scores: FloatArray | None,
+              table: FloatArray, counts: IntArray) -> TrackedBoxes:
+        n_det = boxes.shape[0]
+        kalman.predict(table)
+        since = counts[_SINCE_UPDATE]
+        counts[_HIT_STREAK, since > 0] = 0
+        since += 1
+        predicted = kalman.states_to_boxes(table)
+        # One reduction says whether any track went NaN (negative area times ratio).
+        if np.isnan(predicted.sum()):
+            keep = ~np.isnan(predicted).any(axis=0)
+            table, counts, predicted = table[:, keep], counts[:, keep], predicted[:, keep]
 
-        det_of_track = np.full(rows.shape[0], -1, dtype=np.int64)
-        if n_det and rows.shape[0]:
-            d, t = associate(iou_matrix(boxes, predicted), self.iou_threshold)
-        else:
-            d = t = np.empty(0, dtype=np.int64)
+        n_trk = table.shape[1]
         z = kalman.boxes_to_measurements(boxes)
-        if t.size:
-            rows[t] = kalman.update(rows[t], z[d])
-            counts[t, _SINCE_UPDATE] = 0
-            counts[t, _HIT_STREAK] += 1
-            det_of_track[t] = d
+        if n_det and n_trk:
+            # Track areas from the state (s = w h up to rounding) save the corner arithmetic.
+            iou = _iou(boxes, predicted.T, z[2], table[kalman.AREA_ROW])
+            d, t = associate(iou, self.iou_threshold)
+            det_of_track = np.full(n_trk, -1, dtype=np.int64)
+            if t.size:
+                table[:, t] = kalman.update(table[:, t], z[:, d])
+                counts[_SINCE_UPDATE, t] = 0
+                counts[_HIT_STREAK, t] += 1
+                det_of_track[t] = d
+        else:
+            d = np.empty(0, dtype=np.int64)
+            det_of_track = np.full(n_trk, -1, dtype=np.int64)
 
         if d.size < n_det:
-            unmatched = np.ones(n_det, dtype=bool)
-            unmatched[d] = False
-            new_d = np.flatnonzero(unmatched)
-            new_counts = np.zeros((new_d.size, 3), dtype=np.int64)
-            new_counts[:, _ID] = np.arange(self.next_id, self.next_id + new_d.size)
+            if d.size:
+                unmatched = np.ones(n_det, dtype=bool)
+                unmatched[d] = False
+                new_d = np.flatnonzero(unmatched)
+                z = z[:, new_d]
+            else:
+                new_d = np.arange(n_det)
+            new_counts = np.zeros((3, new_d.size), dtype=np.int64)
+            new_counts[_ID] = np.arange(self.next_id, self.next_id + new_d.size)
             self.next_id += new_d.size
-            rows = np.concatenate((rows, kalman.initial_rows(z[new_d])))
-            counts = np.concatenate((counts, new_counts))
+            table = np.concatenate((table, kalman.initial_table(z)), axis=1)
+            counts = np.concatenate((counts, new_counts), axis=1)
             det_of_track = np.concatenate((det_of_track, new_d))
 
         # Tracks are kept in creation order, so reversed is newest first.
-        current = np.flatnonzero(counts[:, _SINCE_UPDATE] == 0)[::-1]
-        registered = counts[current, _HIT_STREAK] >= self.min_hits
+        current = np.flatnonzero(counts[_SINCE_UPDATE] == 0)[::-1]
+        cur_counts = counts[:, current]
+        registered = cur_counts[_HIT_STREAK] >= self.min_hits
         if self.report_startup_frames and self.frame_count <= self.min_hits:
             registered[:] = True
         di = det_of_track[current]
-        if scores is None:
-            sc = np.full(current.size, np.nan)
-        else:
-            sc = np.asarray(scores, dtype=np.float64).reshape(-1)[di]
         out = TrackedBoxes(
-            ids=counts[current, _ID],
-            boxes=kalman.states_to_boxes(rows[current]),
+            ids=cur_counts[_ID],
+            boxes=kalman.states_to_boxes(table[:, current]).T,
             detection_index=di,
-            scores=sc,
+            scores=np.full(di.size, np.nan) if scores is None else scores[di],
             registered=registered,
         )
 
-        alive = counts[:, _SINCE_UPDATE] <= self.max_age
+        alive = counts[_SINCE_UPDATE] <= self.max_age
         if not alive.all():
-            rows, counts = rows[alive], counts[alive]
-        self._rows, self._counts = rows, counts
+            table, counts = table[:, alive], counts[:, alive]
+        self._table, self._counts = table, counts
         return out
+
+
+def track_frames(
+    frames: Iterable[tuple[int, FloatArray, FloatArray]], tracker: SortTracker
+) -> Iterator[tuple[int, TrackedBoxes]]:
+    """Run ``tracker`` over consecutive frames and yield each frame's registered tracks.
+
+    Parameters
+    ----------
+    frames : iterable of (frame, boxes (N, 4), scores (N,))
+        Every frame in order, empty ones included (e.g.
+        :meth:`pbrcli.io.mot.MotDetections.by_frame`).
+    tracker : SortTracker
+
+    Yields
+    ------
+    (frame, TrackedBoxes)
+        The registered tracks matched in that frame, newest first (possibly empty).
+    """
+    for frame, boxes, scores in frames:
+        yield frame, tracker.step(boxes, scores).registered_only()
