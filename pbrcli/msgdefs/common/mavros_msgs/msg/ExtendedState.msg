@@ -1,0 +1,3 @@
+Header header
+uint8 vtol_state
+uint8 landed_state

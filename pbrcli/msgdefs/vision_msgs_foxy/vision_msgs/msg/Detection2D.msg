@@ -1,0 +1,6 @@
+std_msgs/Header header
+vision_msgs/ObjectHypothesisWithPose[] results
+vision_msgs/BoundingBox2D bbox
+sensor_msgs/Image source_img
+bool is_tracking
+string tracking_id

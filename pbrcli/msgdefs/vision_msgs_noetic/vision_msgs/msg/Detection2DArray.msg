@@ -1,0 +1,2 @@
+Header header
+vision_msgs/Detection2D[] detections
