@@ -29,6 +29,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from pbrcli.config import Config
 from pbrcli.data import Detections, Image, PoseStamped
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.pipeline.frames import Frame, FrameAssembler, GroundEstimate
@@ -47,7 +48,10 @@ class SortStage(Protocol):
 class PointsStage(Protocol):
     """What the driver needs of the 3D points tracker (engineer D1's PointsTracker)."""
 
-    targets: Mapping[int, Any]
+    @property
+    def targets(self) -> Mapping[int, Any]: ...
+
+    def all_targets(self) -> list[Any]: ...
 
     def step(self, view: Any, boxes: FloatArray, track_ids: NDArray[np.int64], searching: bool) -> list[Any]: ...
 
@@ -286,12 +290,83 @@ class Replay:
                 changed.append(int(d["id"]))
         if self._on_target_events is not None:
             self._on_target_events(evs)
-        if changed:
+        if changed and self.recorders:
+            known = {tg.id: tg for tg in getattr(self.points, "history", ())}
+            known.update(self.points.targets)
+            ids = list(dict.fromkeys(changed))
             for r in self.recorders:
-                r.targets(t, self.points.targets, dict.fromkeys(changed))
+                r.targets(t, known, ids)
 
 
 def _pose_matrix(pose: PoseStamped) -> FloatArray:
     from pbrcli.geometry.se3 import make_transform
 
     return make_transform(pose.position, pose.orientation)
+
+
+def sort_frames(cfg: Config, detection_rate_hz: float) -> tuple[int, int]:
+    """SORT's (min_hits, max_age) in frames.
+
+    ``cfg.sort.min_hits`` / ``max_age`` when given (non-zero), else
+    ``T_bbox_hit`` / ``T_bbox_missing`` seconds at the log's detection rate
+    (``max(1, round(seconds * rate))``, :func:`~pbrcli.perception.sort.frames_from_seconds`).
+    A log without a usable rate (one message) takes the authors' 30 Hz.
+    """
+    from pbrcli.perception.sort import frames_from_seconds
+
+    rate = detection_rate_hz if detection_rate_hz > 0 and np.isfinite(detection_rate_hz) else 30.0
+    min_hits = cfg.sort.min_hits or frames_from_seconds(cfg.sort.t_bbox_hit_s, rate)
+    max_age = cfg.sort.max_age or frames_from_seconds(cfg.sort.t_bbox_missing_s, rate)
+    return min_hits, max_age
+
+
+def build_replay(cfg: Config, camera: CameraModel, T_b_c: FloatArray, detection_rate_hz: float,
+                 events: EventSink, recorders: Sequence[Recorder] = (),
+                 pose_sink: Callable[[float, FloatArray, FloatArray], None] | None = None) -> Replay:
+    """A :class:`Replay` with the real stages: SORT and the points tracker, seeded from ``cfg.seed``.
+
+    The one ``numpy.random.Generator`` of the run is ``default_rng(cfg.seed)``
+    and goes to the points tracker (SORT draws nothing).
+    """
+    from pbrcli.perception.points import CameraView, PointsTracker
+    from pbrcli.perception.sort import SortTracker
+
+    min_hits, max_age = sort_frames(cfg, detection_rate_hz)
+    rng = np.random.default_rng(cfg.seed)
+    sort = SortTracker(max_age=max_age, min_hits=min_hits, iou_threshold=cfg.sort.iou_threshold)
+    points = PointsTracker(cfg.points, rng)
+    return Replay(camera, T_b_c, sort, points, cfg.points.timer_hz, cfg.poses.max_gap_s, events,
+                  view_factory=CameraView, recorders=recorders, pose_sink=pose_sink)
+
+
+def b_cylinder_record(target: Any) -> dict[str, Any] | None:
+    """The target's b-cylinder as in targets.json, for converged and mapped targets (else None).
+
+    Fitted to the target's points by :func:`pbrcli.planning.bcylinder.fit_b_cylinder`
+    (H1 ∩ H2 of method.md); None when the cloud is degenerate.
+    """
+    from pbrcli.planning.bcylinder import fit_b_cylinder
+    from pbrcli.planning.errors import PlanError
+
+    state = str(getattr(target.state, "value", target.state))
+    if state not in ("converged", "mapped"):
+        return None
+    try:
+        return fit_b_cylinder(target.points).to_dict()
+    except PlanError:
+        return None
+
+
+def target_records(replay: Replay, points_file: Callable[[Any], str | None]) -> list[dict[str, Any]]:
+    """targets.json's records of every target the replay created, by id.
+
+    ``points_file(target)`` saves the target's final points and returns the
+    RUN-relative file name (or None).
+    """
+    out = []
+    for tg in replay.points.all_targets():
+        rec = dict(tg.to_record())
+        rec["b_cylinder"] = b_cylinder_record(tg)
+        rec["points_file"] = points_file(tg)
+        out.append(rec)
+    return out

@@ -15,7 +15,7 @@ import heapq
 import json
 import math
 import shutil
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -196,7 +196,7 @@ class RunWriter:
         write_json(self.path / rel, jsonable(content))
         return rel
 
-    def finish(self, run_info: Mapping[str, Any], targets: list[Mapping[str, Any]]) -> None:
+    def finish(self, run_info: Mapping[str, Any], targets: Sequence[Mapping[str, Any]]) -> None:
         """Close the streams and write targets.json, then run.json."""
         self.events.close()
         self.poses.finish(self.path / "poses.npy")

@@ -1,0 +1,253 @@
+"""Replay a flight log into a RUN folder: the reading side of ``pbrmap replay``.
+
+:func:`replay_log` opens the log, finds the topic roles, reads the camera
+intrinsics (the first valid CameraInfo), the extrinsic (``/tf_static`` or the
+configuration) and the GPS origin in short pre-passes that stop early, then
+streams the pose and detection topics once, in log-time order (images only
+with ``images=True``: replay from logged detections decodes no pixels),
+through :class:`~pbrcli.pipeline.replay.Replay`, and writes the RUN folder
+(docs/run-folder.md) through :class:`~pbrcli.pipeline.run_folder.RunWriter`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pbrcli import __version__
+from pbrcli.config import Config
+from pbrcli.data import TopicRoles
+from pbrcli.errors import BadMessage, MissingRoleError
+from pbrcli.geometry.camera import CameraModel
+from pbrcli.geometry.se3 import make_transform
+from pbrcli.pipeline.replay import Recorder, Replay, b_cylinder_record, build_replay, target_records
+from pbrcli.pipeline.run_folder import RunWriter
+from pbrcli.pipeline.summary import summary_dict
+
+#: Body frame names tried, in order, when chaining /tf_static to the camera.
+BODY_FRAMES = ("base_link", "base_link_frd", "body", "fcu", "base_footprint", "uav1/base_link")
+
+#: At most this many CameraInfo / tf_static / GPS messages are read by the pre-passes.
+PREPASS_LIMIT = 200
+
+FloatArray = np.ndarray
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    """What :func:`replay_log` made: the RUN folder, its run.json and target records."""
+
+    run_dir: Path
+    info: dict[str, Any]
+    targets: list[dict[str, Any]]
+    elapsed_s: float
+
+
+def log_digest(paths: Sequence[Path]) -> str:
+    """SHA-256 (hex) of the log's files concatenated in path order (a ROS 2 bag folder: its files, sorted)."""
+    h = hashlib.sha256()
+    for p in paths:
+        files = sorted(f for f in p.rglob("*") if f.is_file()) if p.is_dir() else [p]
+        for f in files:
+            with open(f, "rb") as fh:
+                while chunk := fh.read(1 << 20):
+                    h.update(chunk)
+    return h.hexdigest()
+
+
+def _find_roles(topics: Mapping[str, Any], overrides: Mapping[str, str]) -> TopicRoles:
+    roles_mod = importlib.import_module("pbrcli.io.roles")
+    roles: TopicRoles = roles_mod.find_roles(topics, dict(overrides))
+    return roles
+
+
+def _first_camera(reader: Any, topic: str | None, cfg: Config) -> tuple[CameraModel, str, int]:
+    """(camera, source, invalid CameraInfo count): the first valid CameraInfo, else the configured camera."""
+    from pbrcli.io.messages import to_camera_model
+
+    bad = 0
+    if topic is not None:
+        for n, msg in enumerate(reader.messages([topic])):
+            if n >= PREPASS_LIMIT:
+                break
+            try:
+                return to_camera_model(msg.decode()), "camera_info", bad
+            except BadMessage:
+                bad += 1
+    c = cfg.camera
+    return CameraModel.from_fov(c.width, c.height, c.hfov_deg), "config", bad
+
+
+def _extrinsic(reader: Any, topic: str | None, camera_frame: str, cfg: Config) -> tuple[FloatArray, str, str]:
+    """(T_b_c, source, note): from /tf_static when it connects the camera to a body frame, else configuration."""
+    from pbrcli.io.messages import camera_extrinsic, to_transforms
+
+    note = ""
+    if topic is not None and camera_frame:
+        transforms = []
+        for n, msg in enumerate(reader.messages([topic])):
+            if n >= PREPASS_LIMIT:
+                break
+            try:
+                transforms.extend(to_transforms(msg.decode()))
+            except BadMessage:
+                continue
+        found = camera_extrinsic(transforms, BODY_FRAMES, camera_frame)
+        if found is not None:
+            return found[0], "tf_static", ""
+        note = f"/tf_static does not connect camera frame '{camera_frame}' to a body frame; configured extrinsic used"
+    elif topic is not None:
+        note = "camera frame unknown (no CameraInfo frame_id); configured extrinsic used"
+    c = cfg.camera
+    return make_transform(c.extrinsic_translation, c.extrinsic_quaternion), "config", note
+
+
+def _gps_origin(reader: Any, topic: str | None) -> dict[str, float] | None:
+    from pbrcli.io.messages import to_gps
+
+    if topic is None:
+        return None
+    for n, msg in enumerate(reader.messages([topic])):
+        if n >= PREPASS_LIMIT:
+            break
+        try:
+            fix = to_gps(msg.decode())
+        except BadMessage:
+            continue
+        if fix.status >= 0:
+            return {"latitude": fix.latitude, "longitude": fix.longitude, "altitude": fix.altitude}
+    return None
+
+
+def _roles_dict(roles: TopicRoles) -> dict[str, str | None]:
+    return {k: getattr(roles, k) for k in ("pose", "camera_info", "color", "depth", "detections", "gps", "tf_static")}
+
+
+def _camera_dict(cam: CameraModel) -> dict[str, Any]:
+    return {"K": np.asarray(cam.K).tolist(), "distortion": np.asarray(cam.distortion).tolist(),
+            "width": cam.width, "height": cam.height, "frame_id": cam.frame_id}
+
+
+def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
+               role_overrides: Mapping[str, str] | None = None, images: bool = False,
+               record: bool = True, progress: Callable[[float], None] | None = None) -> ReplayResult:
+    """Replay the log at ``paths`` into the RUN folder ``run_dir``.
+
+    Raises :class:`~pbrcli.errors.MissingRoleError` when the log has no pose
+    topic or no detections topic (nothing usable), :class:`~pbrcli.errors.LogError`
+    for an unreadable log. Everything else that is wrong (bad messages,
+    frames without a pose, bad boxes, images of the wrong size) is counted,
+    written to events.jsonl and summarised, and the replay goes on.
+    ``progress(log_time)`` is called as the stream advances.
+    """
+    from pbrcli.io.logs import open_log
+    from pbrcli.io.messages import to_detections, to_image, to_pose
+
+    wall0 = time.perf_counter()
+    with open_log([Path(p) for p in paths]) as reader:
+        roles = _find_roles(reader.topics, role_overrides or {})
+        if roles.pose is None:
+            raise MissingRoleError("nothing usable: the log has no vehicle pose topic "
+                                   "(geometry_msgs/PoseStamped, e.g. /mavros/local_position/pose); "
+                                   "name one with --topic pose=NAME", reader.path)
+        if roles.detections is None:
+            raise MissingRoleError("nothing usable: the log has no detections topic "
+                                   "(darknet_ros_msgs/BoundingBoxes or vision_msgs/Detection2DArray); "
+                                   "name one with --topic detections=NAME", reader.path)
+        camera, camera_source, bad_infos = _first_camera(reader, roles.camera_info, cfg)
+        cam_frame = camera.frame_id
+        T_b_c, T_source, T_note = _extrinsic(reader, roles.tf_static, cam_frame, cfg)
+        gps = _gps_origin(reader, roles.gps)
+        det_rate = float(reader.topics[roles.detections].rate_hz)
+        run_id = log_digest(reader.paths)
+
+        with RunWriter(run_dir) as writer:
+            writer.write_config(cfg)
+            recorders: list[Recorder] = []
+            if record:
+                from pbrcli.viz.rerun_recorder import RerunRecorder
+
+                recorders.append(RerunRecorder(writer.path / "recording.rrd", start=reader.start,
+                                               recording_id=f"{run_id}:{cfg.seed}", b_cylinder_of=b_cylinder_record))
+            try:
+                replay = build_replay(cfg, camera, T_b_c, det_rate, writer.events, recorders,
+                                      pose_sink=writer.poses.add)
+                t0 = reader.start
+                if bad_infos:
+                    for _ in range(bad_infos):
+                        replay.bad_message("camera_info", "camera info: zero or non-finite focal length "
+                                           "(or another unusable CameraInfo)", t0, advance=False)
+                if camera_source == "config":
+                    replay.warn("no valid CameraInfo: intrinsics from the configuration "
+                                f"({camera.width}x{camera.height}, hfov {cfg.camera.hfov_deg} deg)", t0)
+                if T_note:
+                    replay.warn(T_note, t0)
+                _stream(reader, roles, replay, images, progress, to_pose, to_detections, to_image)
+                counts = replay.finish()
+            except BaseException:
+                for r in recorders:
+                    abort = getattr(r, "abort", None)
+                    if abort is not None:
+                        abort()
+                raise
+            targets = target_records(replay, lambda tg: writer.write_points(tg.id, tg.points))
+            info: dict[str, Any] = {
+                "pbrmap_version": __version__,
+                "log": {"paths": [str(Path(p).resolve()) for p in reader.paths], "sha256": run_id,
+                        "storage": reader.storage},
+                "roles": _roles_dict(roles),
+                "camera": _camera_dict(camera), "camera_source": camera_source,
+                "T_b_c": np.asarray(T_b_c).tolist(), "T_b_c_source": T_source,
+                "gps_origin": gps, "ground_z": replay.ground_z,
+                "start": reader.start, "end": reader.end, "seed": cfg.seed,
+                "sort": dict(zip(("min_hits", "max_age"), _sort_frames(cfg, det_rate), strict=True)),
+                "detection_rate_hz": det_rate,
+                "summary": summary_dict(counts, targets, reader.duration),
+            }
+            writer.finish(info, targets)
+    return ReplayResult(Path(run_dir), info, targets, time.perf_counter() - wall0)
+
+
+def _sort_frames(cfg: Config, rate: float) -> tuple[int, int]:
+    from pbrcli.pipeline.replay import sort_frames
+
+    return sort_frames(cfg, rate)
+
+
+def _stream(reader: Any, roles: TopicRoles, replay: Replay, images: bool,
+            progress: Callable[[float], None] | None,
+            to_pose: Callable[..., Any], to_detections: Callable[..., Any], to_image: Callable[..., Any]) -> None:
+    """The one pass over the log: poses, detections (and colour images when asked)."""
+    topics = [roles.pose, roles.detections]
+    if images and roles.color is not None:
+        topics.append(roles.color)
+    pose_t, det_t, img_t = roles.pose, roles.detections, roles.color if images else None
+    last_progress = -np.inf
+    for msg in reader.messages([t for t in topics if t is not None]):
+        lt = msg.log_time
+        topic = msg.topic
+        try:
+            decoded = msg.decode()
+            if topic == pose_t:
+                replay.pose(to_pose(decoded, msg.msgtype), lt)
+            elif topic == det_t:
+                replay.detections(to_detections(decoded, msg.msgtype), lt)
+            elif topic == img_t:
+                replay.image(to_image(decoded, msg.msgtype), lt)
+            else:
+                replay.other(lt)
+        except BadMessage as exc:
+            role = "pose" if topic == pose_t else "detections" if topic == det_t else "color"
+            replay.bad_message(role, exc.message, lt)
+        if progress is not None and lt - last_progress >= 1.0:
+            progress(lt)
+            last_progress = lt
+    if progress is not None:
+        progress(reader.end)
