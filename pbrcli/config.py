@@ -131,6 +131,12 @@ class MotionConfig:
     v_max: float = _p(1.0, "maximum speed of the trajectory", 0.0, 100.0, "m/s", lo_open=True)
     a_max: float = _p(1.0, "maximum acceleration of the trajectory", 0.0, 100.0, "m/s^2", lo_open=True)
     trajectory_degree: int = _p(9, "degree of the minimum-snap polynomial pieces (paper: 10th)", 9, 15)
+    yaw_rate_max_deg: float = _p(45.0, "maximum yaw rate of the trajectory (method.md is silent)", 0.0, 1000.0,
+                                 "deg/s", lo_open=True)
+    replay_follow_end: float = _p(0.9, "replay: mapping has ended once this fraction of the planned mapping path "
+                                  "has been flown within follow_tolerance", 0.0, 1.0, lo_open=True)
+    replay_time_budget: float = _p(1.5, "replay: an estimation or mapping phase ends at the latest after this "
+                                   "multiple of its planned duration", 1.0, 100.0)
     follow_tolerance: float = _p(2.0, "a planned path point counts as flown within this distance", 0.0, 100.0, "m", lo_open=True)
 
 

@@ -1,0 +1,332 @@
+"""The motion supervisor: what the UAV should do as targets change state.
+
+Three motion states (method.md, "Motion"): search (the lawn-mower),
+b-cylinder estimation (a circle around one converging target) and mapping
+(circles around one converged target). Transitions:
+
+- search -> estimation when a target becomes converging;
+- estimation -> mapping when the target under estimation converges;
+- estimation -> search when it is deregistered, or when one full
+  estimation circle (``estimation_turns`` turns) ends without convergence:
+  the target is then dropped as unverified (the decision says
+  ``drop_target``; the pipeline drops it from the points tracker);
+- mapping -> search when mapping ends.
+
+Several targets: the supervisor keeps every target by id and two FIFO
+queues, converged targets (waiting for mapping) and converging ones (waiting
+for estimation), in the order they reached that state. The priorities
+descend from resuming search, to mapping, to estimation: when a phase ends
+the UAV first resumes search (a decision of its own), then, in the same
+step, takes the oldest converged target for mapping, else the oldest
+converging target for estimation. The target under estimation keeps
+precedence: other targets converging meanwhile wait in their queue. A
+converged target whose centre lies within ``duplicate_radius`` of a target
+this supervisor mapped is not mapped again.
+
+When phases end. A simulated flight knows: it calls :meth:`estimation_done`
+and :meth:`mapping_done` (``end_detection="reported"``). A replayed log has
+no such report, so with ``end_detection="logged"`` (the default) the
+supervisor decides from the UAV's logged positions passed to :meth:`step`:
+
+- estimation has ended once the UAV has swept ``estimation_turns * 360``
+  degrees around the target's vertical axis (the signed azimuth change,
+  accumulated from the phase start), or after ``replay_time_budget`` times
+  the planned estimation duration;
+- mapping has ended once ``replay_follow_end`` of the planned mapping path
+  has been flown within ``follow_tolerance`` (or after the time budget); a
+  target without a b-cylinder has no mapping plan and its mapping ends after
+  one full sweep around its centre.
+
+A closed-loop simulation that also uses ``"logged"`` gets, by construction,
+the decisions its replay will get.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pbrcli.config import MotionConfig
+from pbrcli.planning.bcylinder import BCylinder
+from pbrcli.planning.errors import PlanError
+from pbrcli.planning.plans import Plan, plan_estimation, plan_mapping
+
+FloatArray = NDArray[np.float64]
+
+SWEEP_TOL = math.radians(1.0)  # a sampled orbit ends a hair short of its full angle
+
+
+class MotionState(StrEnum):
+    """The UAV's motion state."""
+
+    SEARCH = "search"
+    ESTIMATION = "estimation"
+    MAPPING = "mapping"
+
+
+@dataclass(frozen=True)
+class MotionDecision:
+    """One transition at log time ``t`` (s) from ``from_state`` to ``to_state`` for ``target_id``.
+
+    ``drop_target`` asks the pipeline to drop the target as unverified;
+    ``plan`` is the estimation or mapping plan the new state flies (None for
+    search, or when no plan could be made: ``reason`` then says why).
+    """
+
+    t: float
+    from_state: MotionState
+    to_state: MotionState
+    target_id: int | None
+    reason: str
+    drop_target: bool = False
+    plan: Plan | None = field(default=None, compare=False, repr=False)
+
+    def to_event(self) -> dict[str, Any]:
+        """The ``motion`` event of events.jsonl: ``t, kind, from, to, target, reason`` (+ ``dropped``)."""
+        ev: dict[str, Any] = {"t": self.t, "kind": "motion", "from": self.from_state.value,
+                              "to": self.to_state.value, "target": self.target_id, "reason": self.reason}
+        if self.drop_target:
+            ev["dropped"] = True
+        return ev
+
+
+class _Phase:
+    """Progress of the current estimation or mapping phase, from the logged positions."""
+
+    def __init__(self, t: float, target: int, axis_xy: FloatArray, plan: Plan | None, tolerance: float) -> None:
+        self.t0 = t
+        self.target = target
+        self.axis_xy = axis_xy
+        self.plan = plan
+        self.sweep = 0.0
+        self.last_azimuth: float | None = None
+        self.tolerance = tolerance
+        self.samples = plan.trajectory.path(0.25) if plan is not None else np.zeros((0, 3))
+        self.visited = np.zeros(len(self.samples), dtype=bool)
+
+    def observe(self, p: FloatArray) -> None:
+        d = p[:2] - self.axis_xy
+        if np.hypot(*d) > 1e-6:
+            az = math.atan2(d[1], d[0])
+            if self.last_azimuth is not None:
+                self.sweep += (az - self.last_azimuth + math.pi) % (2 * math.pi) - math.pi
+            self.last_azimuth = az
+        if len(self.samples):
+            self.visited |= np.linalg.norm(self.samples - p[None, :], axis=1) <= self.tolerance
+
+    @property
+    def flown_fraction(self) -> float:
+        return float(self.visited.mean()) if len(self.visited) else 0.0
+
+
+class MotionSupervisor:
+    """The motion state machine (module docstring). A pure stage: plain data in, decisions out.
+
+    Parameters
+    ----------
+    cfg : the motion configuration (limits, circle parameters, replay rules).
+    hfov, vfov : the camera's fields of view (rad), for mapping plans and their coverage.
+    end_detection : "logged" (replay: phase ends decided from positions) or
+        "reported" (a simulated flight calls :meth:`estimation_done` / :meth:`mapping_done`).
+    duplicate_radius : converged targets within this of a mapped one are not mapped again (m).
+    """
+
+    def __init__(self, cfg: MotionConfig, hfov: float = math.radians(60.0), vfov: float | None = None,
+                 end_detection: str = "logged", duplicate_radius: float = 1.0) -> None:
+        if end_detection not in ("logged", "reported"):
+            raise ValueError(f"end_detection must be 'logged' or 'reported', got {end_detection!r}")
+        self.cfg = cfg
+        self.hfov = hfov
+        self.vfov = vfov
+        self.end_detection = end_detection
+        self.duplicate_radius = duplicate_radius
+        self.state = MotionState.SEARCH
+        self.current_target: int | None = None
+        self.targets: dict[int, str] = {}
+        self.converging_queue: list[int] = []
+        self.converged_queue: list[int] = []
+        self.mapped: dict[int, FloatArray] = {}
+        self.dropped: set[int] = set()
+        self.duplicates: dict[int, int] = {}
+        self.plan: Plan | None = None
+        self._phase: _Phase | None = None
+        self._uav: FloatArray | None = None
+        self._centres: dict[int, FloatArray] = {}
+        self._cylinders: dict[int, BCylinder] = {}
+
+    # ---- inputs -------------------------------------------------------------------------------
+    def _update_targets(self, states: Mapping[int, str]) -> None:
+        for tid, st in states.items():
+            self.targets[tid] = st
+            if tid in self.dropped or tid in self.mapped or tid == self.current_target:
+                continue
+            if st == "converging":
+                if tid not in self.converging_queue and tid not in self.converged_queue:
+                    self.converging_queue.append(tid)
+            elif st == "converged":
+                if tid in self.converging_queue:
+                    self.converging_queue.remove(tid)
+                if tid not in self.converged_queue:
+                    self.converged_queue.append(tid)
+            else:  # tracking, deregistered, mapped elsewhere: waits for nothing
+                for q in (self.converging_queue, self.converged_queue):
+                    if tid in q:
+                        q.remove(tid)
+
+    def step(self, t: float, target_states: Mapping[int, str], uav_position: ArrayLike,
+             target_centres: Mapping[int, ArrayLike], b_cylinders: Mapping[int, BCylinder] | None = None
+             ) -> list[MotionDecision]:
+        """Advance to log time ``t`` (s); return the decisions taken, in order.
+
+        ``target_states`` maps target id to its points-tracker state
+        (tracking, converging, converged, mapped, deregistered); a target
+        absent from it keeps its last state. ``uav_position`` (3,) m is the
+        UAV now, ``target_centres`` the targets' point centres (3,) m and
+        ``b_cylinders`` their b-cylinders where known (needed to plan
+        mapping).
+        """
+        self._uav = np.asarray(uav_position, dtype=float).reshape(3)
+        for tid, c in target_centres.items():
+            self._centres[tid] = np.asarray(c, dtype=float).reshape(3)
+        if b_cylinders:
+            self._cylinders.update(b_cylinders)
+        self._update_targets(target_states)
+        out: list[MotionDecision] = []
+        if self._phase is not None:
+            self._phase.observe(self._uav)
+        if self.state is MotionState.ESTIMATION:
+            out += self._check_estimation(t)
+        elif self.state is MotionState.MAPPING and self.end_detection == "logged":
+            out += self._check_mapping(t)
+        if self.state is MotionState.SEARCH:
+            out += self._next_target(t)
+        return out
+
+    def estimation_done(self, t: float) -> list[MotionDecision]:
+        """The flight reports that the estimation circle ended (at log time ``t``)."""
+        if self.state is not MotionState.ESTIMATION or self.current_target is None:
+            return []
+        out = [self._end_estimation_unverified(t)]
+        return out + self._next_target(t)
+
+    def mapping_done(self, t: float) -> list[MotionDecision]:
+        """The flight reports that mapping ended (at log time ``t``)."""
+        if self.state is not MotionState.MAPPING or self.current_target is None:
+            return []
+        out = [self._end_mapping(t, "mapping ended")]
+        return out + self._next_target(t)
+
+    # ---- transitions --------------------------------------------------------------------------
+    def _go(self, t: float, to: MotionState, target: int | None, reason: str, plan: Plan | None = None,
+            drop: bool = False) -> MotionDecision:
+        d = MotionDecision(float(t), self.state, to, target, reason, drop, plan)
+        self.state = to
+        self.plan = plan
+        if to is MotionState.SEARCH:
+            self.current_target = None
+            self._phase = None
+        else:
+            assert target is not None
+            self.current_target = target
+            axis = self._axis(target)
+            self._phase = _Phase(t, target, axis, plan, self.cfg.follow_tolerance)
+            if self._uav is not None:
+                self._phase.observe(self._uav)
+        return d
+
+    def _axis(self, tid: int) -> FloatArray:
+        if tid in self._cylinders:
+            return self._cylinders[tid].axis_xy
+        return self._centres.get(tid, np.zeros(3))[:2]
+
+    def _check_estimation(self, t: float) -> list[MotionDecision]:
+        tid = self.current_target
+        assert tid is not None and self._phase is not None
+        st = self.targets.get(tid)
+        if st == "converged":
+            return [self._start_mapping(t, tid, "target converged")]
+        if st in ("deregistered", "mapped"):
+            return [self._go(t, MotionState.SEARCH, tid, f"target {st}")]
+        if self.end_detection == "logged":
+            ph = self._phase
+            swept = abs(ph.sweep) >= 2 * math.pi * self.cfg.estimation_turns - SWEEP_TOL
+            late = ph.plan is not None and t - ph.t0 >= self.cfg.replay_time_budget * ph.plan.duration
+            if swept or late:
+                return [self._end_estimation_unverified(t, "time budget" if late and not swept else "")]
+        return []
+
+    def _end_estimation_unverified(self, t: float, why: str = "") -> MotionDecision:
+        tid = self.current_target
+        if tid is not None:
+            self.dropped.add(tid)
+        turns = self.cfg.estimation_turns
+        reason = f"{turns:g} estimation circle(s) ended without convergence: dropped as unverified"
+        if why:
+            reason += f" ({why})"
+        return self._go(t, MotionState.SEARCH, tid, reason, drop=True)
+
+    def _check_mapping(self, t: float) -> list[MotionDecision]:
+        ph = self._phase
+        assert ph is not None
+        if ph.plan is not None:
+            if ph.flown_fraction >= self.cfg.replay_follow_end:
+                return [self._end_mapping(t, f"{ph.flown_fraction:.0%} of the mapping path flown")]
+            if t - ph.t0 >= self.cfg.replay_time_budget * ph.plan.duration:
+                return [self._end_mapping(t, "mapping time budget passed")]
+        elif abs(ph.sweep) >= 2 * math.pi - SWEEP_TOL:
+            return [self._end_mapping(t, "one full circle around the target (no mapping plan)")]
+        return []
+
+    def _end_mapping(self, t: float, reason: str) -> MotionDecision:
+        tid = self.current_target
+        assert tid is not None
+        self.mapped[tid] = self._centres.get(tid, np.full(3, np.nan))
+        return self._go(t, MotionState.SEARCH, tid, reason)
+
+    def _start_mapping(self, t: float, tid: int, reason: str) -> MotionDecision:
+        plan = None
+        cyl = self._cylinders.get(tid)
+        if cyl is not None and self._uav is not None:
+            try:
+                plan = plan_mapping(cyl, self._uav, self.cfg, self.hfov, self.vfov, target_id=tid, t_start=t)
+            except PlanError as exc:
+                reason += f" (no mapping plan: {exc.message})"
+        else:
+            reason += " (no b-cylinder: no mapping plan)"
+        return self._go(t, MotionState.MAPPING, tid, reason, plan)
+
+    def _is_duplicate(self, tid: int) -> int | None:
+        c = self._centres.get(tid)
+        if c is None:
+            return None
+        for other, oc in self.mapped.items():
+            if other != tid and np.all(np.isfinite(oc)) and np.linalg.norm(c - oc) <= self.duplicate_radius:
+                return other
+        return None
+
+    def _next_target(self, t: float) -> list[MotionDecision]:
+        while self.converged_queue:
+            tid = self.converged_queue.pop(0)
+            dup = self._is_duplicate(tid)
+            if dup is not None:
+                self.duplicates[tid] = dup
+                continue
+            return [self._start_mapping(t, tid, "target converged")]
+        while self.converging_queue:
+            tid = self.converging_queue.pop(0)
+            plan = None
+            reason = "target converging"
+            c = self._centres.get(tid)
+            if c is not None and self._uav is not None:
+                try:
+                    plan = plan_estimation(c, self._uav, self.cfg, target_id=tid, t_start=t)
+                except PlanError as exc:
+                    reason += f" (no estimation plan: {exc.message})"
+            return [self._go(t, MotionState.ESTIMATION, tid, reason, plan)]
+        return []

@@ -1,0 +1,161 @@
+"""Plans: key points, their minimum-snap trajectory and (for mapping) the coverage check.
+
+These are the three paths of the method, ready to fly or to compare with a
+log: the search lawn-mower (:func:`plan_survey`), the b-cylinder estimation
+circle (:func:`plan_estimation`) and the mapping circles
+(:func:`plan_mapping`). Estimation and mapping plans start at the UAV's
+position (a straight approach to the first key point, which lies on the UAV's
+azimuth from the target's axis, so the approach never crosses the target).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from pbrcli.config import MotionConfig
+from pbrcli.geometry.camera import CameraModel
+from pbrcli.planning.bcylinder import BCylinder
+from pbrcli.planning.coverage import Coverage, coverage
+from pbrcli.planning.errors import PlanError
+from pbrcli.planning.estimation import estimation_circle, yaw_towards
+from pbrcli.planning.lawnmower import check_polygon, footprint_spacing, lawnmower, lawnmower_yaw
+from pbrcli.planning.mapping import mapping_circles
+from pbrcli.planning.minsnap import Trajectory, min_snap_trajectory
+
+FloatArray = NDArray[np.float64]
+
+VIEW_INTERVAL = 0.5  # s between the planned views of the coverage check (0.5 m at 1 m/s)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A path to fly: ``kind`` ("survey", "estimation" or "mapping"), its (N, 4) key points and trajectory.
+
+    ``target_id`` and ``centre`` (3,) m name the target of an estimation or
+    mapping plan, ``b_cylinder`` the cylinder mapped, ``coverage`` the
+    mapping coverage, ``region`` (K, 2) m and ``spacing`` m the survey's.
+    ``t_start`` is the log time (s) the plan starts at (0 when planned offline).
+    """
+
+    kind: str
+    keypoints: FloatArray = field(compare=False)
+    trajectory: Trajectory = field(compare=False)
+    target_id: int | None = None
+    centre: FloatArray | None = field(default=None, compare=False)
+    b_cylinder: BCylinder | None = None
+    coverage: Coverage | None = None
+    region: FloatArray | None = field(default=None, compare=False)
+    spacing: float | None = None
+    t_start: float = 0.0
+    n_circles: int = 0
+
+    @property
+    def duration(self) -> float:
+        return self.trajectory.duration
+
+    def roi(self) -> FloatArray | None:
+        """The point the camera should look at (region of interest) (3,) m, or None for a survey."""
+        if self.b_cylinder is not None:
+            return self.b_cylinder.centre_3d
+        return self.centre
+
+
+def _traj(keypoints: FloatArray, cfg: MotionConfig) -> Trajectory:
+    return min_snap_trajectory(keypoints, cfg.v_max, cfg.a_max, cfg.trajectory_degree,
+                               math.radians(cfg.yaw_rate_max_deg))
+
+
+def _start(uav_position: ArrayLike, axis_xy: ArrayLike, uav_yaw: float | None) -> FloatArray:
+    p = np.asarray(uav_position, dtype=float).reshape(3)
+    if not np.all(np.isfinite(p)):
+        raise PlanError("the UAV position must be finite")
+    yaw = yaw_towards(p, axis_xy) if uav_yaw is None else float(uav_yaw)
+    return np.array([p[0], p[1], p[2], yaw])
+
+
+def _join(start: FloatArray, path: FloatArray) -> FloatArray:
+    """Prepend the start, shifting the path's yaw by whole turns so the first turn is the short one."""
+    path = path.copy()
+    path[:, 3] += 2 * math.pi * np.round((start[3] - path[0, 3]) / (2 * math.pi))
+    return np.vstack([start[None, :], path])
+
+
+def plan_estimation(centre: ArrayLike, uav_position: ArrayLike, cfg: MotionConfig, target_id: int | None = None,
+                    uav_yaw: float | None = None, t_start: float = 0.0) -> Plan:
+    """The estimation plan: from the UAV to the circle of radius ``(z_uav - C_e.z)/tan(gamma_0)``, then round it.
+
+    ``cfg.estimation_turns`` turns with ``cfg.estimation_keypoints`` key
+    points; yaw towards the axis (the UAV's current yaw ``uav_yaw``, rad, for
+    the start when given, else towards the axis too).
+    """
+    c = np.asarray(centre, dtype=float).reshape(3)
+    circle = estimation_circle(c, uav_position, math.radians(cfg.gamma0_deg), cfg.estimation_keypoints,
+                               cfg.estimation_turns)
+    kp = _join(_start(uav_position, c[:2], uav_yaw), circle)
+    return Plan("estimation", kp, _traj(kp, cfg), target_id=target_id, centre=c, t_start=t_start)
+
+
+def plan_mapping(cyl: BCylinder, uav_position: ArrayLike, cfg: MotionConfig, hfov: float, vfov: float | None = None,
+                 target_id: int | None = None, uav_yaw: float | None = None, t_start: float = 0.0) -> Plan:
+    """The mapping plan: from the UAV down to the first circle, the circles bottom to top, and the coverage.
+
+    Circles start on the UAV's azimuth from the axis; the last circle is
+    closed (a key point back at its start) so every circle is flown whole.
+    ``hfov`` / ``vfov`` (rad) are the camera's fields of view (the coverage
+    check and the band width check).
+    """
+    p = np.asarray(uav_position, dtype=float).reshape(3)
+    d = p[:2] - cyl.axis_xy
+    az0 = math.atan2(d[1], d[0]) if np.hypot(*d) > 1e-9 else 0.0
+    circles = mapping_circles(cyl, cfg, vfov, az0)
+    last = circles[-1]
+    r_c = cyl.radius + cfg.r_m
+    az_end = az0 + 2.0 * math.pi * len(circles)
+    closing = np.array([[cyl.centre[0] + r_c * math.cos(az_end), cyl.centre[1] + r_c * math.sin(az_end),
+                         last[0, 2], az_end + math.pi]])
+    path = np.vstack([*circles, closing])
+    kp = _join(_start(p, cyl.axis_xy, uav_yaw), path)
+    traj = _traj(kp, cfg)
+    t = np.append(np.arange(0.0, traj.duration, VIEW_INTERVAL), traj.duration)
+    pos, _, _, yaw = traj.sample(t)
+    cov = coverage(cyl, np.column_stack([pos, yaw]), math.radians(cfg.mapping_depression_deg),
+                   math.radians(cfg.beta_deg), hfov)
+    centre = cyl.centre_3d
+    return Plan("mapping", kp, traj, target_id=target_id, centre=centre, b_cylinder=cyl, coverage=cov,
+                t_start=t_start, n_circles=len(circles))
+
+
+def densify(path: FloatArray, max_segment: float) -> FloatArray:
+    """Insert key points so that no straight piece of the (N, 4) path is longer than ``max_segment`` m.
+
+    Long survey lines next to short crossings would give pieces whose
+    durations differ by orders of magnitude (a badly conditioned snap
+    system); evenly spaced key points along a line also keep the
+    trajectory on it.
+    """
+    out = [path[:1]]
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        n = max(1, int(math.ceil(np.linalg.norm(b[:3] - a[:3]) / max_segment - 1e-9)))
+        f = (np.arange(1, n + 1) / n)[:, None]
+        out.append(a[None, :] + f * (b - a)[None, :])
+    return np.vstack(out)
+
+
+def plan_survey(region: ArrayLike, altitude: float, cfg: MotionConfig, camera: CameraModel, depression: float,
+                spacing: float | None = None, heading: float | None = None) -> Plan:
+    """The search plan: a lawn-mower over the (K, 2) m region at ``altitude`` m, and its trajectory.
+
+    ``spacing`` (m) defaults to :func:`footprint_spacing` for ``camera``
+    looking ``depression`` rad below the horizon with ``cfg.side_overlap``.
+    Lines are split into pieces of at most four spacings (:func:`densify`).
+    """
+    poly = check_polygon(region)
+    if spacing is None:
+        spacing = footprint_spacing(camera, altitude, depression, cfg.side_overlap)
+    path = lawnmower_yaw(lawnmower(poly, altitude, spacing, heading))
+    kp = densify(path, 4.0 * spacing)
+    return Plan("survey", kp, _traj(kp, cfg), region=poly, spacing=float(spacing))

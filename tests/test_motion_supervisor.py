@@ -1,0 +1,159 @@
+"""The motion supervisor: transitions, priorities, FIFO, drops, and phase ends inferred from positions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pbrcli.config import MotionConfig
+from pbrcli.motion.follow import follow_report
+from pbrcli.motion.supervisor import MotionState, MotionSupervisor
+from pbrcli.planning.bcylinder import BCylinder
+
+S, E, M = MotionState.SEARCH, MotionState.ESTIMATION, MotionState.MAPPING
+UAV = np.array([0.0, 0.0, 15.0])
+CYL = BCylinder((20.0, 0.0), 0.0, 2.0, 1.0)
+CENTRES = {1: [20.0, 0.0, 1.0], 2: [-30.0, 10.0, 1.0], 3: [40.0, 40.0, 1.0]}
+
+
+def trans(decisions: list) -> list[tuple[MotionState, MotionState, int | None]]:
+    return [(d.from_state, d.to_state, d.target_id) for d in decisions]
+
+
+def test_single_target_search_estimation_mapping_search() -> None:
+    sup = MotionSupervisor(MotionConfig(), end_detection="reported")
+    assert sup.step(1.0, {1: "tracking"}, UAV, CENTRES) == []
+    d = sup.step(2.0, {1: "converging"}, UAV, CENTRES)
+    assert trans(d) == [(S, E, 1)] and d[0].t == 2.0
+    assert d[0].plan is not None and d[0].plan.kind == "estimation"
+    # The estimation circle puts C_e 45 deg below the horizon.
+    kp = d[0].plan.keypoints[1:]
+    assert np.allclose(np.hypot(kp[:, 0] - 20, kp[:, 1]), 14.0)
+    d = sup.step(3.0, {1: "converged"}, UAV, CENTRES, {1: CYL})
+    assert trans(d) == [(E, M, 1)]
+    plan = d[0].plan
+    assert plan is not None and plan.kind == "mapping" and plan.coverage is not None
+    assert plan.coverage.side == 1.0
+    assert sup.step(4.0, {1: "converged"}, UAV, CENTRES) == []  # mapping goes on
+    d = sup.mapping_done(5.0)
+    assert trans(d) == [(M, S, 1)] and sup.state is S and 1 in sup.mapped
+    ev = d[0].to_event()
+    assert ev == {"t": 5.0, "kind": "motion", "from": "mapping", "to": "search", "target": 1,
+                  "reason": "mapping ended"}
+
+
+def test_deregistered_during_estimation_resumes_search() -> None:
+    sup = MotionSupervisor(MotionConfig())
+    sup.step(1.0, {1: "converging"}, UAV, CENTRES)
+    d = sup.step(2.0, {1: "deregistered"}, UAV, CENTRES)
+    assert trans(d) == [(E, S, 1)] and not d[0].drop_target
+    assert "deregistered" in d[0].reason
+
+
+def test_full_circle_without_convergence_drops_target_from_logged_positions() -> None:
+    cfg = MotionConfig()
+    sup = MotionSupervisor(cfg)  # replay: ends inferred from positions
+    d = sup.step(0.0, {1: "converging"}, UAV, CENTRES)
+    plan = d[0].plan
+    assert plan is not None
+    ts = np.arange(0.0, plan.duration + 0.01, 0.25)
+    pos = plan.trajectory.sample(ts)[0]
+    ends = []
+    for t, p in zip(ts, pos, strict=True):
+        ends += [(t, x) for x in sup.step(float(t), {1: "converging"}, p, CENTRES)]
+    assert len(ends) == 1
+    t_end, d0 = ends[0]
+    # The circle is swept (to 1 degree) only as the UAV comes to rest at its end.
+    assert 0.97 * plan.duration < t_end <= plan.duration
+    assert (d0.from_state, d0.to_state) == (E, S) and d0.drop_target and "unverified" in d0.reason
+    # A dropped target never comes back.
+    assert sup.step(plan.duration + 1, {1: "converging"}, UAV, CENTRES) == []
+
+
+def test_hovering_uav_ends_estimation_by_time_budget() -> None:
+    cfg = MotionConfig()
+    sup = MotionSupervisor(cfg)
+    plan = sup.step(0.0, {1: "converging"}, UAV, CENTRES)[0].plan
+    assert plan is not None
+    budget = cfg.replay_time_budget * plan.duration
+    assert sup.step(budget - 1.0, {}, UAV, CENTRES) == []
+    d = sup.step(budget, {}, UAV, CENTRES)
+    assert trans(d) == [(E, S, 1)] and d[0].drop_target and "time budget" in d[0].reason
+
+
+def test_mapping_ends_when_the_plan_was_flown() -> None:
+    sup = MotionSupervisor(MotionConfig())
+    sup.step(0.0, {1: "converging"}, UAV, CENTRES)
+    d = sup.step(1.0, {1: "converged"}, UAV, CENTRES, {1: CYL})
+    plan = d[0].plan
+    assert plan is not None
+    ts = np.arange(0.0, plan.duration + 0.01, 0.5)
+    pos = plan.trajectory.sample(ts)[0]
+    ends = []
+    for t, p in zip(ts, pos, strict=True):
+        for dec in sup.step(1.0 + float(t), {1: "converged"}, p, CENTRES):
+            ends.append((t, dec))
+    assert len(ends) == 1
+    t_end, dec = ends[0]
+    assert (dec.from_state, dec.to_state) == (M, S)
+    # 90 % of the path within 2 m is reached late in the plan, not at its start.
+    assert 0.6 * plan.duration < t_end <= plan.duration
+
+
+def test_priorities_estimation_keeps_precedence_then_mapping_before_estimation() -> None:
+    sup = MotionSupervisor(MotionConfig(), end_detection="reported")
+    assert trans(sup.step(1.0, {1: "converging"}, UAV, CENTRES)) == [(S, E, 1)]
+    # Target 2 converging and 3 converged while 1 is under estimation: 1 keeps precedence.
+    assert sup.step(2.0, {2: "converging", 3: "converging"}, UAV, CENTRES) == []
+    assert sup.step(3.0, {3: "converged"}, UAV, CENTRES, {3: BCylinder((40.0, 40.0), 0.0, 2.0, 1.0)}) == []
+    assert sup.current_target == 1
+    # 1 is deregistered: resume search first, then map 3 (mapping beats estimation of 2).
+    d = sup.step(4.0, {1: "deregistered"}, UAV, CENTRES)
+    assert trans(d) == [(E, S, 1), (S, M, 3)]
+    assert [x.t for x in d] == [4.0, 4.0]
+    d = sup.mapping_done(9.0)
+    assert trans(d) == [(M, S, 3), (S, E, 2)]
+
+
+def test_fifo_among_converging_targets() -> None:
+    sup = MotionSupervisor(MotionConfig(), end_detection="reported")
+    sup.step(1.0, {3: "tracking"}, UAV, CENTRES)
+    sup.step(1.5, {1: "converging"}, UAV, CENTRES)  # taken at once
+    sup.step(2.0, {3: "converging"}, UAV, CENTRES)
+    sup.step(2.5, {2: "converging"}, UAV, CENTRES)
+    assert sup.converging_queue == [3, 2]
+    d = sup.estimation_done(10.0)
+    assert trans(d) == [(E, S, 1), (S, E, 3)] and d[0].drop_target
+    assert sup.converging_queue == [2]
+
+
+def test_duplicate_of_a_mapped_target_is_not_mapped_again() -> None:
+    sup = MotionSupervisor(MotionConfig(), end_detection="reported")
+    sup.step(1.0, {1: "converged"}, UAV, CENTRES, {1: CYL})
+    sup.mapping_done(2.0)
+    near = dict(CENTRES) | {4: [20.5, 0.3, 1.0]}
+    assert sup.step(3.0, {4: "converged"}, UAV, near) == []
+    assert sup.duplicates == {4: 1}
+
+
+def test_mapping_without_b_cylinder_still_decided() -> None:
+    sup = MotionSupervisor(MotionConfig(), end_detection="reported")
+    d = sup.step(1.0, {1: "converged"}, UAV, CENTRES)
+    assert trans(d) == [(S, M, 1)] and d[0].plan is None and "no b-cylinder" in d[0].reason
+
+
+def test_follow_report_fractions() -> None:
+    planned = np.array([[0.0, 0, 0], [10.0, 0, 0]])
+    assert follow_report(planned, planned) == pytest.approx(1.0)
+    # Flown 1.5 m beside the first half only: about half the plan within 2 m.
+    flown = np.array([[0.0, 1.5, 0], [5.0, 1.5, 0]])
+    assert follow_report(planned, flown) == pytest.approx(0.5 + 1.3 / 10, abs=0.03)
+    assert follow_report(planned, flown + [0, 5, 0]) == 0.0
+    # A trajectory is accepted as the plan too.
+    sup_plan = MotionSupervisor(MotionConfig()).step(0.0, {1: "converging"}, UAV, CENTRES)[0].plan
+    assert sup_plan is not None
+    tr = sup_plan.trajectory
+    assert follow_report(tr, tr.sample(np.linspace(0, tr.duration, 3000))[0]) == pytest.approx(1.0)
+    assert math.isclose(follow_report(tr, np.zeros((1, 3))), 0.0, abs_tol=0.02)
