@@ -9,8 +9,10 @@ of the projected corners of the rock's 3D box. Detections are logged late
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -101,3 +103,57 @@ def stream(f: Flight, cfg: Config | None = None, t0: float = 100.0,
 
 def quat_of(R: np.ndarray) -> np.ndarray:
     return matrix_to_quat(R)
+
+
+POSE_TOPIC = "/mavros/local_position/pose"
+INFO_TOPIC = "/camera/color/camera_info"
+DET_TOPIC = "/darknet_ros/bounding_boxes"
+TF_TOPIC = "/tf_static"
+COLOR_TOPIC = "/camera/color/image_raw"
+
+
+def write_log(path: Path, f: Flight, fmt: str = "ros1", cfg: Config | None = None, t0: float = 100.0,
+              camera_info: CameraModel | None | bool = True, tf_static: bool = True, poses: bool = True,
+              detections: bool = True, images_every: int = 0, image_size: tuple[int, int] | None = None,
+              extra: Callable[[Any], None] | None = None) -> Path:
+    """Write the synthetic flight as a real log with pbrmap's LogWriter.
+
+    camera_info: True writes the true camera at 1 Hz, a CameraModel writes that
+    one instead, False writes none. images_every: write a grey colour image
+    with every n-th detection (of ``image_size``, default the camera's).
+    ``extra(writer)`` may add messages.
+    """
+    from pbrcli.data import Image, Transform
+    from pbrcli.io.writer import LogWriter
+
+    cfg = cfg or Config()
+    cam = camera()
+    cam = CameraModel(K=cam.K, width=cam.width, height=cam.height, frame_id="camera_color_optical_frame")
+    with LogWriter(path, fmt) as w:
+        if tf_static:
+            c = cfg.camera
+            w.write_tf_static(TF_TOPIC, [Transform(t0, "base_link", "camera_color_optical_frame",
+                                                   np.array(c.extrinsic_translation), np.array(c.extrinsic_quaternion))],
+                              t=t0)
+        if camera_info is not False:
+            info = cam if camera_info is True else camera_info
+            assert isinstance(info, CameraModel)
+            for k in range(int(f.duration) + 1):
+                w.write_camera_info(INFO_TOPIC, t0 + k, info)
+        n_det = 0
+        for kind, msg, lt in stream(f, cfg, t0):
+            if kind == "pose" and poses:
+                assert isinstance(msg, PoseStamped)
+                w.write_pose(POSE_TOPIC, msg)
+            elif kind == "det" and detections:
+                assert isinstance(msg, Detections)
+                d = Detections(msg.t, msg.boxes, msg.scores, msg.labels, "camera_color_optical_frame")
+                w.write_detections(DET_TOPIC, d)
+                n_det += 1
+                if images_every and n_det % images_every == 0:
+                    wh = image_size or (cam.width, cam.height)
+                    w.write_image(COLOR_TOPIC, Image(msg.t, np.full((wh[1], wh[0], 3), 90, np.uint8),
+                                                     frame_id="camera_color_optical_frame"))
+        if extra is not None:
+            extra(w)
+    return path

@@ -61,7 +61,7 @@ class PointsStage(Protocol):
 class Recorder(Protocol):
     """Receives what the replay saw and did (the Rerun recorder is one)."""
 
-    def pose(self, t: float, T_w_b: FloatArray) -> None: ...
+    def pose(self, t: float, position: FloatArray, q_xyzw: FloatArray) -> None: ...
 
     def frame(self, frame: Frame, track_ids: NDArray[np.int64], tracked_boxes: FloatArray) -> None: ...
 
@@ -188,7 +188,7 @@ class Replay:
             if self._pose_sink is not None:
                 self._pose_sink(pose.t, pose.position, pose.orientation)
             for r in self.recorders:
-                r.pose(pose.t, _pose_matrix(pose))
+                r.pose(pose.t, pose.position, pose.orientation)
         self._run_frames(ready)
 
     def detections(self, det: Detections, log_time: float) -> None:
@@ -296,12 +296,6 @@ class Replay:
             ids = list(dict.fromkeys(changed))
             for r in self.recorders:
                 r.targets(t, known, ids)
-
-
-def _pose_matrix(pose: PoseStamped) -> FloatArray:
-    from pbrcli.geometry.se3 import make_transform
-
-    return make_transform(pose.position, pose.orientation)
 
 
 def sort_frames(cfg: Config, detection_rate_hz: float) -> tuple[int, int]:

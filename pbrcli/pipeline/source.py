@@ -12,7 +12,6 @@ through :class:`~pbrcli.pipeline.replay.Replay`, and writes the RUN folder
 from __future__ import annotations
 
 import hashlib
-import importlib
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -60,12 +59,6 @@ def log_digest(paths: Sequence[Path]) -> str:
                 while chunk := fh.read(1 << 20):
                     h.update(chunk)
     return h.hexdigest()
-
-
-def _find_roles(topics: Mapping[str, Any], overrides: Mapping[str, str]) -> TopicRoles:
-    roles_mod = importlib.import_module("pbrcli.io.roles")
-    roles: TopicRoles = roles_mod.find_roles(topics, dict(overrides))
-    return roles
 
 
 def _first_camera(reader: Any, topic: str | None, cfg: Config) -> tuple[CameraModel, str, int]:
@@ -137,7 +130,7 @@ def _camera_dict(cam: CameraModel) -> dict[str, Any]:
 
 def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
                role_overrides: Mapping[str, str] | None = None, images: bool = False,
-               record: bool = True, progress: Callable[[float], None] | None = None) -> ReplayResult:
+               record: bool = True, progress: Callable[[float, float], None] | None = None) -> ReplayResult:
     """Replay the log at ``paths`` into the RUN folder ``run_dir``.
 
     Raises :class:`~pbrcli.errors.MissingRoleError` when the log has no pose
@@ -145,14 +138,15 @@ def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
     for an unreadable log. Everything else that is wrong (bad messages,
     frames without a pose, bad boxes, images of the wrong size) is counted,
     written to events.jsonl and summarised, and the replay goes on.
-    ``progress(log_time)`` is called as the stream advances.
+    ``progress(seconds_done, seconds_total)`` (s of log time) is called as the stream advances.
     """
     from pbrcli.io.logs import open_log
     from pbrcli.io.messages import to_detections, to_image, to_pose
+    from pbrcli.io.roles import find_roles
 
     wall0 = time.perf_counter()
     with open_log([Path(p) for p in paths]) as reader:
-        roles = _find_roles(reader.topics, role_overrides or {})
+        roles = find_roles(reader.topics, dict(role_overrides or {}))
         if roles.pose is None:
             raise MissingRoleError("nothing usable: the log has no vehicle pose topic "
                                    "(geometry_msgs/PoseStamped, e.g. /mavros/local_position/pose); "
@@ -222,7 +216,7 @@ def _sort_frames(cfg: Config, rate: float) -> tuple[int, int]:
 
 
 def _stream(reader: Any, roles: TopicRoles, replay: Replay, images: bool,
-            progress: Callable[[float], None] | None,
+            progress: Callable[[float, float], None] | None,
             to_pose: Callable[..., Any], to_detections: Callable[..., Any], to_image: Callable[..., Any]) -> None:
     """The one pass over the log: poses, detections (and colour images when asked)."""
     topics = [roles.pose, roles.detections]
@@ -247,7 +241,7 @@ def _stream(reader: Any, roles: TopicRoles, replay: Replay, images: bool,
             role = "pose" if topic == pose_t else "detections" if topic == det_t else "color"
             replay.bad_message(role, exc.message, lt)
         if progress is not None and lt - last_progress >= 1.0:
-            progress(lt)
+            progress(lt - reader.start, reader.duration)
             last_progress = lt
     if progress is not None:
-        progress(reader.end)
+        progress(reader.duration, reader.duration)

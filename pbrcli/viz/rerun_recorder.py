@@ -50,6 +50,9 @@ STATE_COLOURS: dict[str, tuple[int, int, int]] = {
 #: Spacing (s) of the trajectory polyline's vertices.
 TRAJECTORY_STEP_S = 0.5
 
+#: Poses and frames are buffered and sent as columns this many rows at a time.
+BATCH_ROWS = 512
+
 #: Stamps above this (s) are taken as Unix times.
 UNIX_TIME_FLOOR = 1e8
 
@@ -94,6 +97,9 @@ class RerunRecorder:
         self._b_cylinder_of = b_cylinder_of
         self._camera_logged: CameraModel | None = None
         self._trajectory: list[FloatArray] = []
+        self._vehicle: list[tuple[float, FloatArray, FloatArray]] = []
+        self._camera: list[tuple[float, FloatArray, FloatArray]] = []
+        self._boxes: list[tuple[float, FloatArray, FloatArray, NDArray[np.int64]]] = []
         self._last_traj_t = -np.inf
         self._closed = False
         self.frames_logged = 0
@@ -104,14 +110,55 @@ class RerunRecorder:
         else:
             self.rec.set_time("log_time", duration=float(t))
 
-    def pose(self, t: float, T_w_b: FloatArray) -> None:
-        """The vehicle pose at stamp ``t`` (s)."""
-        rr = self._rr
-        self._time(t)
-        self.rec.log("world/vehicle", rr.Transform3D(translation=T_w_b[:3, 3], quaternion=matrix_to_quat(T_w_b[:3, :3])))
+    def pose(self, t: float, position: FloatArray, q_xyzw: FloatArray) -> None:
+        """The vehicle pose at stamp ``t`` (s): position (m) and quaternion x, y, z, w."""
+        self._vehicle.append((t, np.asarray(position, dtype=float), np.asarray(q_xyzw, dtype=float)))
         if t - self._last_traj_t >= TRAJECTORY_STEP_S:
-            self._trajectory.append(np.array(T_w_b[:3, 3], dtype=np.float32))
+            self._trajectory.append(np.array(position, dtype=np.float32))
             self._last_traj_t = t
+        if len(self._vehicle) >= BATCH_ROWS:
+            self._flush_transforms("world/vehicle", self._vehicle)
+
+    def _time_column(self, times: list[float]) -> Any:
+        rr = self._rr
+        if self._unix:
+            return rr.TimeColumn("log_time", timestamp=np.asarray(times, dtype=np.float64))
+        return rr.TimeColumn("log_time", duration=np.asarray(times, dtype=np.float64))
+
+    def _flush_transforms(self, entity: str, rows: list[tuple[float, FloatArray, FloatArray]]) -> None:
+        """Send buffered (t, translation, quaternion or 3x3 rotation) rows as one column batch."""
+        if not rows:
+            return
+        rr = self._rr
+        rot = np.stack([r[2] for r in rows])
+        quats = matrix_to_quat(rot) if rot.ndim == 3 else rot  # one vectorised conversion per batch
+        self.rec.send_columns(entity, indexes=[self._time_column([r[0] for r in rows])],
+                              columns=rr.Transform3D.columns(translation=np.stack([r[1] for r in rows]),
+                                                             quaternion=quats))
+        rows.clear()
+
+    def _flush_boxes(self) -> None:
+        """Send the buffered frames' boxes as columns (one log call per frame is ~100x slower)."""
+        rows = self._boxes
+        if not rows:
+            return
+        rr = self._rr
+        times = self._time_column([r[0] for r in rows])
+        for k, entity in ((1, "world/camera/image/detections"), (2, "world/camera/image/tracks")):
+            per_frame = [r[1] if k == 1 else r[2] for r in rows]
+            lengths = np.array([len(b) for b in per_frame])
+            allb = np.concatenate(per_frame).reshape(-1, 4) if lengths.sum() else np.empty((0, 4))
+            centers = (allb[:, :2] + allb[:, 2:]) / 2
+            half = (allb[:, 2:] - allb[:, :2]) / 2
+            if k == 1:
+                cols = rr.Boxes2D.columns(centers=centers, half_sizes=half,
+                                          colors=np.tile(np.array([180, 180, 180, 255], np.uint8), (len(allb), 1)))
+            else:
+                ids = np.concatenate([r[3] for r in rows]).astype(np.int64) if lengths.sum() else np.empty(0, np.int64)
+                cols = rr.Boxes2D.columns(centers=centers, half_sizes=half, class_ids=ids.astype(np.uint16),
+                                          labels=[f"track {i}" for i in ids])
+            self.rec.send_columns(entity, indexes=[times], columns=cols.partition(lengths))
+        rows.clear()
 
     def _pinhole(self, camera: CameraModel) -> None:
         rr = self._rr
@@ -123,20 +170,17 @@ class RerunRecorder:
         self._camera_logged = camera
 
     def frame(self, frame: Frame, track_ids: NDArray[np.int64], tracked_boxes: FloatArray) -> None:
-        """One frame: camera pose, raw boxes, and the tracked boxes with their ids."""
-        rr = self._rr
-        self._time(frame.t)
+        """One frame: camera pose, raw boxes, and the tracked boxes with their ids (buffered, sent in batches)."""
         self._pinhole(frame.camera)
         T = frame.T_w_c
-        self.rec.log("world/camera", rr.Transform3D(translation=T[:3, 3], quaternion=matrix_to_quat(T[:3, :3])))
-        raw = np.asarray(frame.raw_boxes, dtype=np.float32).reshape(-1, 4)
+        self._camera.append((frame.t, np.array(T[:3, 3]), np.array(T[:3, :3])))
+        raw = np.asarray(frame.raw_boxes, dtype=np.float64).reshape(-1, 4)
         raw = raw[np.all(np.isfinite(raw), axis=1)]
-        self.rec.log("world/camera/image/detections", rr.Boxes2D(
-            array=raw, array_format=rr.Box2DFormat.XYXY, colors=(180, 180, 180)))
-        ids = [int(i) for i in track_ids]
-        self.rec.log("world/camera/image/tracks", rr.Boxes2D(
-            array=np.asarray(tracked_boxes, dtype=np.float32).reshape(-1, 4), array_format=rr.Box2DFormat.XYXY,
-            labels=[f"track {i}" for i in ids], class_ids=ids))
+        self._boxes.append((frame.t, raw, np.asarray(tracked_boxes, dtype=np.float64).reshape(-1, 4),
+                            np.asarray(track_ids, dtype=np.int64).reshape(-1)))
+        if len(self._boxes) >= BATCH_ROWS:
+            self._flush_transforms("world/camera", self._camera)
+            self._flush_boxes()
         self.frames_logged += 1
 
     def image(self, image: Image) -> None:
@@ -179,6 +223,9 @@ class RerunRecorder:
             return
         self._closed = True
         rr = self._rr
+        self._flush_transforms("world/vehicle", self._vehicle)
+        self._flush_transforms("world/camera", self._camera)
+        self._flush_boxes()
         if len(self._trajectory) >= 2:
             self.rec.log("world/trajectory", rr.LineStrips3D([np.stack(self._trajectory)], colors=(255, 255, 255),
                                                              radii=0.05), static=True)
