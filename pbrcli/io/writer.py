@@ -93,8 +93,11 @@ class LogWriter:
         if self.ros1:
             self._writer = Writer1(self._tmp)
         else:
+            # rosbags names the storage file after its folder: stage the bag as
+            # <tmp>/<final name>/ so that file (and metadata.yaml) carry the final name.
+            self._tmp.mkdir()
             plugin = StoragePlugin.SQLITE3 if self.fmt == "ros2-sqlite3" else StoragePlugin.MCAP
-            self._writer = Writer2(self._tmp, version=9, storage_plugin=plugin)
+            self._writer = Writer2(self._tmp / self.path.name, version=9, storage_plugin=plugin)
         self._writer.open()
 
     def close(self) -> None:
@@ -104,13 +107,19 @@ class LogWriter:
         self._writer.close()
         self._writer = None
         assert self._tmp is not None
-        if self.fmt == "mcap":
-            # rosbags writes a ROS 2 folder; a bare MCAP is its single storage file.
-            folder = self._tmp.with_name(self._tmp.name + ".d")
-            os.replace(self._tmp, folder)
-            inner = next(folder.glob("*.mcap"))
-            os.replace(inner, self._tmp)
-            shutil.rmtree(folder)
+        if not self.ros1:
+            staged = self._tmp / self.path.name
+            if self.fmt == "mcap":
+                # a bare MCAP is the single storage file of the ROS 2 folder rosbags wrote
+                inner = next(staged.glob("*.mcap"))
+                folder = self._tmp.with_name(self._tmp.name + ".d")
+                os.replace(self._tmp, folder)
+                os.replace(folder / self.path.name / inner.name, self._tmp)
+                shutil.rmtree(folder)
+            else:
+                for f in staged.iterdir():
+                    os.replace(f, self._tmp / f.name)
+                staged.rmdir()
         old = None
         if self._tmp.is_dir() and self.path.exists():
             old = self.path.with_name(f".{self.path.name}.old-pbrmap")
