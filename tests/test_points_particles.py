@@ -105,7 +105,7 @@ def test_observation_weights_are_the_mixture_density() -> None:
     box = np.array([100.0, 200.0, 180.0, 260.0])  # w = 80, h = 60
     uv = rng.uniform([50.0, 150.0], [250.0, 320.0], (500, 2))
     in_front = rng.random(500) > 0.1
-    w = observation_weights(uv[:, 0].copy(), uv[:, 1].copy(), in_front, box, 0.2, 0.8)
+    w = observation_weights(uv.T.copy(), in_front, box, 0.2, 0.8)
     gauss = multivariate_normal(mean=[140.0, 230.0], cov=np.diag([40.0**2, 30.0**2])).pdf(uv)
     inside = (uv[:, 0] >= 100) & (uv[:, 0] <= 180) & (uv[:, 1] >= 200) & (uv[:, 1] <= 260)
     expected = np.where(in_front, 0.2 * gauss + 0.8 * inside / (80.0 * 60.0), 0.0)
@@ -140,9 +140,9 @@ def test_update_pulls_the_cloud_into_the_box() -> None:
     box = np.array([300.0, 220.0, 340.0, 260.0])
     new = update_points(pts, invert(T_w_c), CAM, box, 0.1, 0.2, 0.8, rng)
     assert new is not None and new.shape == pts.shape
-    u, v, _ = project_T(np.eye(4), CAM, new.T)
+    (u, v), _ = project_T(np.eye(4), CAM, new.T)
     inside = (u >= 300) & (u <= 340) & (v >= 220) & (v <= 260)
-    u0, v0, _ = project_T(np.eye(4), CAM, pts.T)
+    (u0, v0), _ = project_T(np.eye(4), CAM, pts.T)
     before = ((u0 >= 300) & (u0 <= 340) & (v0 >= 220) & (v0 <= 260)).mean()
     assert before < 0.15 and inside.mean() > 0.7, (before, inside.mean())
 

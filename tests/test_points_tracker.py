@@ -190,8 +190,8 @@ def test_zero_weights_are_a_miss(monkeypatch: pytest.MonkeyPatch) -> None:
     T0 = circle_pose(0)
     tracker.step(CameraView(0.0, T0, CAM), box_of(T0, ROCK), [1], True)
 
-    def zeros(u: np.ndarray, *args: Any) -> np.ndarray:
-        return np.zeros_like(u)
+    def zeros(uv: np.ndarray, *args: Any) -> np.ndarray:
+        return np.zeros(uv.shape[1])
 
     monkeypatch.setattr(particles, "observation_weights", zeros)
     before = tracker.targets[1].points.copy()

@@ -103,8 +103,8 @@ def generate_points(
     return np.asarray((T_w_c[:3, :3] @ points_c + T_w_c[:3, 3:4]).T)
 
 
-def project_T(T_c_w: FloatArray, camera: CameraModel, points_T: FloatArray) -> tuple[FloatArray, FloatArray, BoolArray]:
-    """Pixels ``u`` (m,), ``v`` (m,) of world points given as (3, m) rows, seen by camera ``T_c_w``, and ``z > 0``.
+def project_T(T_c_w: FloatArray, camera: CameraModel, points_T: FloatArray) -> tuple[FloatArray, BoolArray]:
+    """Pixels (2, m), rows u and v, of world points given as (3, m) rows, seen by camera ``T_c_w``; and ``z > 0``.
 
     ``p_c = R_c_w p + t_c_w``, ``u = fx x/z + cx``, ``v = fy y/z + cy``.
     Points behind the camera get finite dummy pixels and False: callers must
@@ -114,25 +114,21 @@ def project_T(T_c_w: FloatArray, camera: CameraModel, points_T: FloatArray) -> t
     pc += T_c_w[:3, 3:4]
     z = pc[2]
     in_front = z > 1e-9
-    inv_z = 1.0 / np.where(in_front, z, 1.0)
+    uv = pc[:2] / np.where(in_front, z, 1.0)
     K = camera.K
-    u = pc[0] * inv_z
-    u *= K[0, 0]
-    u += K[0, 2]
-    v = pc[1] * inv_z
-    v *= K[1, 1]
-    v += K[1, 2]
-    return u, v, in_front
+    uv *= np.array([[K[0, 0]], [K[1, 1]]])
+    uv += np.array([[K[0, 2]], [K[1, 2]]])
+    return uv, in_front
 
 
 def project(T_c_w: FloatArray, camera: CameraModel, points: FloatArray) -> tuple[FloatArray, BoolArray]:
     """Pixels (m, 2) of world points (m, 3) seen by the camera ``T_c_w`` (world -> optical), and ``z > 0``."""
-    u, v, in_front = project_T(T_c_w, camera, points.T)
-    return np.stack([u, v], axis=1), in_front
+    uv, in_front = project_T(T_c_w, camera, points.T)
+    return uv.T, in_front
 
 
 def inside_boxes(uv: FloatArray, in_front: BoolArray, boxes: FloatArray) -> BoolArray:
-    """(N, m) mask: point j projects inside box i (closed box) and lies in front of the camera."""
+    """(N, m) mask: pixel j of (m, 2) ``uv`` lies inside box i of (N, 4) ``boxes`` (closed) and in front of the camera."""
     u, v = uv[None, :, 0], uv[None, :, 1]
     return np.asarray(
         (u >= boxes[:, 0:1]) & (u <= boxes[:, 2:3]) & (v >= boxes[:, 1:2]) & (v <= boxes[:, 3:4]) & in_front[None, :])
@@ -140,16 +136,15 @@ def inside_boxes(uv: FloatArray, in_front: BoolArray, boxes: FloatArray) -> Bool
 
 def count_inside(T_c_w: FloatArray, camera: CameraModel, points: FloatArray, boxes: FloatArray) -> NDArray[np.int64]:
     """(N,) number of the (m, 3) world points that project inside each of (N, 4) boxes from in front of the camera."""
-    u, v, in_front = project_T(T_c_w, camera, points.T)
+    uv, in_front = project_T(T_c_w, camera, points.T)
+    u, v = uv[0], uv[1]
     inside = ((u >= boxes[:, 0:1]) & (u <= boxes[:, 2:3]) & (v >= boxes[:, 1:2]) & (v <= boxes[:, 3:4])
               & in_front)
     return np.asarray(inside.sum(axis=1), dtype=np.int64)
 
 
-def observation_weights(
-    u: FloatArray, v: FloatArray, in_front: BoolArray, box: FloatArray, w1: float, w2: float,
-) -> FloatArray:
-    """Paper Algorithm 2 observation model ``f(p|x) = w1 N(p; c_x, S_x) + w2 U_x(p)`` at pixels (u, v), each (m,).
+def observation_weights(uv: FloatArray, in_front: BoolArray, box: FloatArray, w1: float, w2: float) -> FloatArray:
+    """Paper Algorithm 2 observation model ``f(p|x) = w1 N(p; c_x, S_x) + w2 U_x(p)`` at pixels (2, m) (rows u, v).
 
     ``c_x`` is the box centre, ``S_x = diag((w/2)^2, (h/2)^2)`` px^2 from the
     box width w and height h, ``U_x = 1/(w h)`` inside the box and 0
@@ -157,19 +152,17 @@ def observation_weights(
     """
     x0, y0, x1, y1 = (float(b) for b in box)
     bw, bh = x1 - x0, y1 - y0
-    su, sv = 0.5 * bw, 0.5 * bh
-    du = (u - 0.5 * (x0 + x1)) / su
-    dv = (v - 0.5 * (y0 + y1)) / sv
-    # |du| <= 1 and |dv| <= 1 is exactly "inside the box"
-    inside = (np.abs(du) <= 1.0) & (np.abs(dv) <= 1.0)
-    du *= du
-    dv *= dv
-    du += dv
-    du *= -0.5
-    gauss = np.exp(du)
-    gauss *= w1 / (2.0 * math.pi * su * sv)
-    gauss += inside * (w2 / (bw * bh))
-    return np.asarray(np.where(in_front, gauss, 0.0))
+    # pixels in units of the half-box from its centre: |d| <= 1 on both rows is exactly "inside the box"
+    d = uv * np.array([[2.0 / bw], [2.0 / bh]])
+    d -= np.array([[(x0 + x1) / bw], [(y0 + y1) / bh]])
+    inside = np.maximum(np.abs(d[0]), np.abs(d[1])) <= 1.0
+    d *= d
+    q = d[0] + d[1]
+    q *= -0.5
+    f = np.exp(q)
+    f *= w1 / (0.5 * math.pi * bw * bh)  # 1 / (2 pi (w/2) (h/2))
+    f += inside * (w2 / (bw * bh))
+    return np.asarray(np.where(in_front, f, 0.0))
 
 
 def systematic_resample(weights: FloatArray, rng: np.random.Generator) -> NDArray[np.intp]:
@@ -178,15 +171,14 @@ def systematic_resample(weights: FloatArray, rng: np.random.Generator) -> NDArra
     One draw ``u0 ~ U(0, 1)``; sample j takes the point i whose cumulative
     weight interval ``[C_(i-1), C_i)`` holds ``(u0 + j) W / m`` (W the total
     weight). Counting the samples below each ``C_i``, ``N_i = ceil(m C_i / W -
-    u0)``, gives point i ``N_i - N_(i-1)`` copies: each point is taken floor
+    u0)`` (a sample exactly on a boundary, probability zero, goes below), gives point i ``N_i - N_(i-1)`` copies: each point is taken floor
     or ceil of ``m w_i / W`` times, zero-weight points never. O(m), no search.
     """
     m = weights.shape[0]
     cum = np.cumsum(weights)
-    below = np.ceil(cum * (m / cum[-1]) - rng.random()).astype(np.intp)
-    # rounding can push the trailing counts one past m (or below 0 at the head)
-    np.clip(below, 0, m, out=below)
-    below[-1] = m
+    # ceil(x) as floor(x + 1) by truncation (x > -1): differs only where x is an exact integer
+    below = (cum * (m / cum[-1]) + (1.0 - rng.random())).astype(np.intp)
+    np.minimum(below, m, out=below)
     return np.repeat(np.arange(m), np.diff(below, prepend=0))
 
 
@@ -206,8 +198,8 @@ def update_points(
     noisy = rng.standard_normal((3, points.shape[0]))
     noisy *= noise_std
     noisy += points.T
-    u, v, in_front = project_T(T_c_w, camera, noisy)
-    weights = observation_weights(u, v, in_front, box, w1, w2)
+    uv, in_front = project_T(T_c_w, camera, noisy)
+    weights = observation_weights(uv, in_front, box, w1, w2)
     total = float(weights.sum())
     if not total > 0.0 or not math.isfinite(total):
         return None
