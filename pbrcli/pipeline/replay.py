@@ -33,6 +33,7 @@ from pbrcli.config import Config
 from pbrcli.data import Detections, Image, PoseStamped
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.pipeline.frames import Frame, FrameAssembler, GroundEstimate
+from pbrcli.pipeline.motion_link import MotionLink, build_supervisor
 from pbrcli.pipeline.ticks import TickClock
 
 FloatArray = NDArray[np.float64]
@@ -147,6 +148,9 @@ class Replay:
         Called with each batch of the points tracker's events (the motion supervisor's input).
     pose_sink : callable, optional
         ``(t, position, quaternion)`` for every accepted pose (RUN/poses.npy).
+    motion : MotionLink, optional
+        The motion supervisor's link, fed after every tracking iteration;
+        ``searching`` then comes from its state.
     searching : callable, optional
         ``() -> bool``: whether the UAV is searching now (from the motion
         supervisor); always searching when absent.
@@ -157,7 +161,8 @@ class Replay:
                  view_factory: Callable[[float, FloatArray, CameraModel, float | None], Any],
                  recorders: Sequence[Recorder] = (), searching: Callable[[], bool] | None = None,
                  on_target_events: Callable[[list[Any]], None] | None = None,
-                 pose_sink: Callable[[float, FloatArray, FloatArray], None] | None = None) -> None:
+                 pose_sink: Callable[[float, FloatArray, FloatArray], None] | None = None,
+                 motion: MotionLink | None = None) -> None:
         self.camera = camera
         self.frames = FrameAssembler(camera, T_b_c, max_gap_s)
         self.sort = sort
@@ -167,7 +172,11 @@ class Replay:
         self.events = events
         self.view_factory = view_factory
         self.recorders = list(recorders)
-        self._searching = searching or (lambda: True)
+        self.motion = motion
+        if searching is None:
+            searching = (lambda: motion.searching) if motion is not None else (lambda: True)
+        self._searching = searching
+        self.uav_position: FloatArray | None = None
         self._on_target_events = on_target_events
         self._pose_sink = pose_sink
         self.counts = ReplayCounts()
@@ -185,6 +194,7 @@ class Replay:
         if self.frames.poses_rejected > rejected:
             self.bad_message("pose", "pose not finite or not increasing in time", log_time, advance=False)
         else:
+            self.uav_position = np.asarray(pose.position, dtype=float)
             if self._pose_sink is not None:
                 self._pose_sink(pose.t, pose.position, pose.orientation)
             for r in self.recorders:
@@ -280,16 +290,19 @@ class Replay:
         self._target_events(self.points.step(view, boxes, ids, self._searching()), frame.t)
 
     def _target_events(self, evs: list[Any], t: float) -> None:
-        if not evs:
-            return
         changed: list[int] = []
         for ev in evs:
             d = target_event_dict(ev)
             self.events.add(d)
             if d["kind"] in _CHANGING_KINDS:
                 changed.append(int(d["id"]))
-        if self._on_target_events is not None:
+        if self._on_target_events is not None and evs:
             self._on_target_events(evs)
+        if self.motion is not None:
+            for d in self.motion.step(t, self.points.targets, set(changed), self.uav_position, self.points):
+                self.events.add(d)
+                if d["kind"] in _CHANGING_KINDS:
+                    changed.append(int(d["id"]))
         if changed and self.recorders:
             known = {tg.id: tg for tg in getattr(self.points, "history", ())}
             known.update(self.points.targets)
@@ -316,11 +329,15 @@ def sort_frames(cfg: Config, detection_rate_hz: float) -> tuple[int, int]:
 
 def build_replay(cfg: Config, camera: CameraModel, T_b_c: FloatArray, detection_rate_hz: float,
                  events: EventSink, recorders: Sequence[Recorder] = (),
-                 pose_sink: Callable[[float, FloatArray, FloatArray], None] | None = None) -> Replay:
-    """A :class:`Replay` with the real stages: SORT and the points tracker, seeded from ``cfg.seed``.
+                 pose_sink: Callable[[float, FloatArray, FloatArray], None] | None = None,
+                 plan_sink: Callable[[int, str, Mapping[str, Any]], str] | None = None,
+                 motion: bool = True) -> Replay:
+    """A :class:`Replay` with the real stages: SORT, the points tracker and the motion supervisor.
 
     The one ``numpy.random.Generator`` of the run is ``default_rng(cfg.seed)``
-    and goes to the points tracker (SORT draws nothing).
+    and goes to the points tracker (SORT and the supervisor draw nothing).
+    With ``motion=False`` there is no supervisor and the UAV counts as
+    searching throughout (new targets may be generated at any time).
     """
     from pbrcli.perception.points import CameraView, PointsTracker
     from pbrcli.perception.sort import SortTracker
@@ -329,8 +346,9 @@ def build_replay(cfg: Config, camera: CameraModel, T_b_c: FloatArray, detection_
     rng = np.random.default_rng(cfg.seed)
     sort = SortTracker(max_age=max_age, min_hits=min_hits, iou_threshold=cfg.sort.iou_threshold)
     points = PointsTracker(cfg.points, rng)
+    link = MotionLink(build_supervisor(cfg, camera), plan_sink) if motion else None
     return Replay(camera, T_b_c, sort, points, cfg.points.timer_hz, cfg.poses.max_gap_s, events,
-                  view_factory=CameraView, recorders=recorders, pose_sink=pose_sink)
+                  view_factory=CameraView, recorders=recorders, pose_sink=pose_sink, motion=link)
 
 
 def b_cylinder_record(target: Any) -> dict[str, Any] | None:

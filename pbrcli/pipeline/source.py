@@ -172,7 +172,7 @@ def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
                                                recording_id=f"{run_id}:{cfg.seed}", b_cylinder_of=b_cylinder_record))
             try:
                 replay = build_replay(cfg, camera, T_b_c, det_rate, writer.events, recorders,
-                                      pose_sink=writer.poses.add)
+                                      pose_sink=writer.poses.add, plan_sink=writer.write_plan)
                 t0 = reader.start
                 if bad_infos:
                     for _ in range(bad_infos):
@@ -203,10 +203,21 @@ def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
                 "start": reader.start, "end": reader.end, "seed": cfg.seed,
                 "sort": dict(zip(("min_hits", "max_age"), _sort_frames(cfg, det_rate), strict=True)),
                 "detection_rate_hz": det_rate,
+                "motion": _motion_info(replay),
                 "summary": summary_dict(counts, targets, reader.duration),
             }
             writer.finish(info, targets)
     return ReplayResult(Path(run_dir), info, targets, time.perf_counter() - wall0)
+
+
+def _motion_info(replay: Replay) -> dict[str, Any] | None:
+    """The supervisor's final state and its decisions' count, for run.json."""
+    if replay.motion is None:
+        return None
+    sup = replay.motion.supervisor
+    return {"state": str(getattr(sup.state, "value", sup.state)), "current_target": sup.current_target,
+            "decisions": len(replay.motion.decisions), "dropped": sorted(int(i) for i in sup.dropped),
+            "mapped": sorted(int(i) for i in sup.mapped)}
 
 
 def _sort_frames(cfg: Config, rate: float) -> tuple[int, int]:
