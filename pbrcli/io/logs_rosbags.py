@@ -167,7 +167,8 @@ class RosbagsBackend:
         except (SerdeError, *_RUNTIME_ERRORS) as exc:
             guessed = msgtype.startswith("vision_msgs/") and msgtype not in self._defined
             if guessed and topic not in self._alt_stores:
-                for layout in VISION_LAYOUTS:
+                # ROS 1 bags always store definitions, so only the ROS 2 layouts are candidates.
+                for layout in [x for x in VISION_LAYOUTS if x != "noetic" or self.ros1]:
                     alt = build_typestore(ros1=self.ros1, distro=self._distro, vision_layout=layout)
                     try:
                         msg = self._deserialize(alt, raw, msgtype)
