@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -51,18 +52,23 @@ def command(logs: tuple[Path, ...], run_dir: Path, config_path: Path | None, ove
     if seed is not None:
         cfg = dataclasses.replace(cfg, seed=seed)
     roles = _role_overrides(topics)
-    bar = tqdm(total=0.0, unit="s", desc="replay", file=sys.stderr, disable=quiet, leave=False,
-               bar_format="{desc}: {percentage:3.0f}% |{bar}| {n:.0f}/{total:.0f} s of log [{elapsed}<{remaining}]")
+    # the bar appears with the first progress report, so that errors found while
+    # opening the log print their one line alone
+    bars: list[Any] = []
 
     def progress(done_s: float, total_s: float) -> None:
-        bar.total = total_s
-        bar.update(max(0.0, done_s - bar.n))
+        if not bars:
+            bars.append(tqdm(total=total_s, unit="s", desc="replay", file=sys.stderr, disable=quiet, leave=False,
+                             bar_format="{desc}: {percentage:3.0f}% |{bar}| {n:.0f}/{total:.0f} s of log "
+                                        "[{elapsed}<{remaining}]"))
+        bars[0].update(max(0.0, done_s - bars[0].n))
 
     try:
         result = replay_log(list(logs), run_dir, cfg, role_overrides=roles, images=images,
                             record=not no_recording, progress=progress)
     finally:
-        bar.close()
+        for bar in bars:
+            bar.close()
     summary = dict(result.info["summary"])
     summary["elapsed_s"] = result.elapsed_s
     click.echo(summary_text(summary, result.targets, str(run_dir)))
