@@ -107,10 +107,14 @@ def states_to_boxes(table: FloatArray) -> FloatArray:
     return out
 
 
-def initial_table(z: FloatArray) -> FloatArray:
-    """Fresh tracks for measurements ``z`` (4, N): state ``[z, 0, 0, 0, 0]``, covariance P0; (20, N)."""
-    table = np.empty((N_ROWS, z.shape[1]))
-    table[:] = _P0[:, None]
+def initial_table(z: FloatArray, extra_rows: int = 0) -> FloatArray:
+    """Fresh tracks for measurements ``z`` (4, N): state ``[z, 0, 0, 0, 0]``, covariance P0.
+
+    Returns a (20 + extra_rows, N) table; the extra rows (the caller's
+    bookkeeping) are zero.
+    """
+    table = np.zeros((N_ROWS + extra_rows, z.shape[1]))
+    table[:N_ROWS] = _P0[:, None]
     table[0:4] = z
     return table
 

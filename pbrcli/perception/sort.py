@@ -30,8 +30,11 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-# Rows of the integer track table.
-_ID, _SINCE_UPDATE, _HIT_STREAK = 0, 1, 2
+# Bookkeeping rows below the Kalman rows of the track table (floats: exact for
+# integers up to 2**53): id, frames since the last match, hit streak, and the
+# index of the detection matched in the current frame (-1 if none).
+_ID, _SINCE_UPDATE, _HIT_STREAK, _DET = range(kalman.N_ROWS, kalman.N_ROWS + 4)
+_N_ROWS = kalman.N_ROWS + 4
 
 
 def frames_from_seconds(seconds: float, rate_hz: float) -> int:
@@ -204,9 +207,8 @@ class SortTracker:
         self.report_startup_frames = bool(report_startup_frames)
         self.frame_count = 0
         self.next_id = int(first_id)
-        # Field-major: column j of both tables is track j, in creation order.
-        self._table = np.empty((kalman.N_ROWS, 0))
-        self._counts = np.empty((3, 0), dtype=np.int64)
+        # Field-major: column j is track j; columns stay in creation order.
+        self._table = np.empty((_N_ROWS, 0))
 
     @property
     def n_tracks(self) -> int:
@@ -235,38 +237,35 @@ class SortTracker:
             if scores.shape[0] != n_det:
                 raise ValueError(f"{n_det} boxes but {scores.shape[0]} scores")
         self.frame_count += 1
-        table, counts = self._table, self._counts
         with np.errstate(invalid="ignore", divide="ignore"):
-            return self._step(boxes, scores, table, counts)
+            return self._step(boxes, scores)
 
-    def _step(self, boxes: FloatArray, scores: FloatArray | None,
-              table: FloatArray, counts: IntArray) -> TrackedBoxes:
+    def _step(self, boxes: FloatArray, scores: FloatArray | None) -> TrackedBoxes:
         n_det = boxes.shape[0]
+        table = self._table
         kalman.predict(table)
-        since = counts[_SINCE_UPDATE]
-        counts[_HIT_STREAK, since > 0] = 0
-        since += 1
+        since = table[_SINCE_UPDATE]
+        table[_HIT_STREAK, since > 0.0] = 0.0
+        since += 1.0
+        table[_DET] = -1.0
         predicted = kalman.states_to_boxes(table)
         # One reduction says whether any track went NaN (negative area times ratio).
         if np.isnan(predicted.sum()):
             keep = ~np.isnan(predicted).any(axis=0)
-            table, counts, predicted = table[:, keep], counts[:, keep], predicted[:, keep]
+            table, predicted = table[:, keep], predicted[:, keep]
 
-        n_trk = table.shape[1]
         z = kalman.boxes_to_measurements(boxes)
-        if n_det and n_trk:
+        d: IntArray = np.empty(0, dtype=np.int64)
+        if n_det and table.shape[1]:
             # Track areas from the state (s = w h up to rounding) save the corner arithmetic.
             iou = _iou(boxes, predicted.T, z[2], table[kalman.AREA_ROW])
             d, t = associate(iou, self.iou_threshold)
-            det_of_track = np.full(n_trk, -1, dtype=np.int64)
             if t.size:
-                table[:, t] = kalman.update(table[:, t], z[:, d])
-                counts[_SINCE_UPDATE, t] = 0
-                counts[_HIT_STREAK, t] += 1
-                det_of_track[t] = d
-        else:
-            d = np.empty(0, dtype=np.int64)
-            det_of_track = np.full(n_trk, -1, dtype=np.int64)
+                matched = kalman.update(table[:, t], z[:, d])
+                matched[_SINCE_UPDATE] = 0.0
+                matched[_HIT_STREAK] += 1.0
+                matched[_DET] = d
+                table[:, t] = matched
 
         if d.size < n_det:
             if d.size:
@@ -276,32 +275,30 @@ class SortTracker:
                 z = z[:, new_d]
             else:
                 new_d = np.arange(n_det)
-            new_counts = np.zeros((3, new_d.size), dtype=np.int64)
-            new_counts[_ID] = np.arange(self.next_id, self.next_id + new_d.size)
+            born = kalman.initial_table(z, extra_rows=4)
+            born[_ID] = np.arange(self.next_id, self.next_id + new_d.size)
+            born[_DET] = new_d
             self.next_id += new_d.size
-            table = np.concatenate((table, kalman.initial_table(z)), axis=1)
-            counts = np.concatenate((counts, new_counts), axis=1)
-            det_of_track = np.concatenate((det_of_track, new_d))
+            table = np.concatenate((table, born), axis=1)
 
-        # Tracks are kept in creation order, so reversed is newest first.
-        current = np.flatnonzero(counts[_SINCE_UPDATE] == 0)[::-1]
-        cur_counts = counts[:, current]
-        registered = cur_counts[_HIT_STREAK] >= self.min_hits
+        # Columns are in creation order, so reversed is newest first.
+        current = table[:, np.flatnonzero(table[_SINCE_UPDATE] == 0.0)[::-1]]
+        registered = current[_HIT_STREAK] >= self.min_hits
         if self.report_startup_frames and self.frame_count <= self.min_hits:
             registered[:] = True
-        di = det_of_track[current]
+        di = current[_DET].astype(np.int64)
         out = TrackedBoxes(
-            ids=cur_counts[_ID],
-            boxes=kalman.states_to_boxes(table[:, current]).T,
+            ids=current[_ID].astype(np.int64),
+            boxes=kalman.states_to_boxes(current).T,
             detection_index=di,
             scores=np.full(di.size, np.nan) if scores is None else scores[di],
             registered=registered,
         )
 
-        alive = counts[_SINCE_UPDATE] <= self.max_age
+        alive = table[_SINCE_UPDATE] <= self.max_age
         if not alive.all():
-            table, counts = table[:, alive], counts[:, alive]
-        self._table, self._counts = table, counts
+            table = table[:, alive]
+        self._table = table
         return out
 
 
