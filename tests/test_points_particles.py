@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 from scipy.stats import multivariate_normal
 
 from pbrcli.geometry.camera import CameraModel
@@ -175,3 +177,41 @@ def test_kld_closed_forms() -> None:
     ref = 0.5 * (np.trace(inv @ S2) + (c - m2) @ inv @ (c - m2) - 3 + math.log(np.linalg.det(S) / np.linalg.det(S2)))
     assert gaussian_kld(m2, S2, c, S) == pytest.approx(ref, rel=1e-10)
     assert gaussian_kld(m2, S2, c, np.zeros((3, 3))) == math.inf
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    eye=st.tuples(*[st.floats(-50, 50)] * 2, st.floats(2, 40)),
+    look=st.tuples(st.floats(-50, 50), st.floats(-50, 50), st.floats(-5, 5)),
+    x0=st.floats(0, 600), y0=st.floats(0, 440), w=st.floats(1, 300), h=st.floats(1, 300),
+    d_min=st.floats(0.5, 20), span=st.floats(0.1, 30), seed=st.integers(0, 2**32 - 1),
+)
+def test_generation_geometry_holds_for_any_view(
+    eye: tuple[float, float, float], look: tuple[float, float, float], x0: float, y0: float, w: float, h: float,
+    d_min: float, span: float, seed: int,
+) -> None:
+    e, target = np.array(eye), np.array(look)
+    assume(np.linalg.norm(np.cross(target - e, [0.0, 0.0, 1.0])) > 1e-3)
+    T_w_c = look_at(e, target)
+    box = enlarge_box(np.array([x0, y0, x0 + w, y0 + h]), 30.0, CAM.width, CAM.height)
+    pts = generate_points(T_w_c, CAM, box, 200, d_min, d_min + span, np.random.default_rng(seed))
+    p_c = (pts - T_w_c[:3, 3]) @ T_w_c[:3, :3]
+    tol = 1e-6 * (d_min + span)
+    assert np.all(p_c[:, 2] >= d_min - tol) and np.all(p_c[:, 2] <= d_min + span + tol)
+    uv, in_front = project(invert(T_w_c), CAM, pts)
+    assert np.all(in_front)
+    assert np.all((uv[:, 0] >= box[0] - 1e-5) & (uv[:, 0] <= box[2] + 1e-5))
+    assert np.all((uv[:, 1] >= box[1] - 1e-5) & (uv[:, 1] <= box[3] + 1e-5))
+
+
+@settings(max_examples=60, deadline=None)
+@given(weights=st.lists(st.floats(0.0, 1e6), min_size=1, max_size=300), seed=st.integers(0, 2**32 - 1))
+def test_systematic_resampling_counts_for_any_weights(weights: list[float], seed: int) -> None:
+    w = np.array(weights)
+    assume(w.sum() > 0)
+    idx = systematic_resample(w, np.random.default_rng(seed))
+    copies = np.bincount(idx, minlength=len(w))
+    expected = len(w) * w / w.sum()
+    assert idx.shape == (len(w),) and np.all(np.diff(idx) >= 0)
+    assert np.all(copies >= np.floor(expected - 1e-9)) and np.all(copies <= np.ceil(expected + 1e-9))
+    assert np.all(copies[w == 0.0] == 0)

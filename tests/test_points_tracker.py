@@ -344,3 +344,34 @@ def test_generation_depth_range_from_the_ground_or_the_configuration() -> None:
     for ev, depth in (created(cfg, None), created(dataclasses.replace(cfg, depth_from_altitude=False), 0.0)):
         assert not ev.data["depth_from_ground"] and (ev.data["d_min"], ev.data["d_max"]) == (1.0, 60.0)
         assert depth.min() >= 1.0 and depth.max() <= 60.0 and depth.max() > 50.0
+
+
+def test_a_straight_search_pass_with_the_authors_camera_mount() -> None:
+    """15 m up, camera 60 deg below the horizon (the authors' mount), 1 m/s, boxes at 10 Hz with 2 px noise.
+
+    The rock enters at the top of the image about 23 m away along the camera
+    axis, so the depth range must reach that far (depth_max = 40 m here; the
+    ground rule derives about 28 m).
+    """
+    from pbrcli.geometry.se3 import make_transform
+
+    cfg = dataclasses.replace(PointsConfig(), depth_max=40.0)
+    T_b_c = make_transform((0.1, 0.0, -0.01), (-0.6830127, 0.6830127, -0.1830127, 0.1830127))
+    rock, r = np.array([30.0, 0.5, 1.0]), 1.0
+    tracker = PointsTracker(cfg, np.random.default_rng(0))
+    noise = np.random.default_rng(1)
+    events: list[TargetEvent] = []
+    for k in range(270):
+        T_w_b = np.eye(4)
+        T_w_b[:3, 3] = [0.1 * k, 0.0, 15.0]
+        T = T_w_b @ T_b_c
+        box = box_of(T, rock, r)[0] + noise.normal(0.0, 2.0, 4)
+        inside = box[0] > 0 and box[1] > 0 and box[2] < CAM.width - 1 and box[3] < CAM.height - 1
+        events += tracker.step(CameraView(0.1 * k, T, CAM, 0.0), box[None] if inside else np.empty((0, 4)),
+                               [1] if inside else [], True)
+    assert [e.target_id for e in events if e.kind == "target_created"] == [1]
+    created = next(e for e in events if e.kind == "target_created")
+    assert created.data["depth_from_ground"] and 25.0 < created.data["d_max"] < 30.0
+    target = tracker.targets[1]
+    assert target.state == TargetState.CONVERGING and target.n_updates >= cfg.min_updates_for_state_change
+    assert np.linalg.norm(target.centre - rock) < 1.0

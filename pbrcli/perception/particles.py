@@ -173,11 +173,16 @@ def systematic_resample(weights: FloatArray, rng: np.random.Generator) -> NDArra
     weight). Counting the samples below each ``C_i``, ``N_i = ceil(m C_i / W -
     u0)`` (a sample exactly on a boundary, probability zero, goes below), gives point i ``N_i - N_(i-1)`` copies: each point is taken floor
     or ceil of ``m w_i / W`` times, zero-weight points never. O(m), no search.
+    Raises ValueError when W is not positive and finite.
     """
     m = weights.shape[0]
     cum = np.cumsum(weights)
     # ceil(x) as floor(x + 1) by truncation (x > -1): differs only where x is an exact integer
-    below = (cum * (m / cum[-1]) + (1.0 - rng.random())).astype(np.intp)
+    if not 0.0 < cum[-1] < math.inf:
+        raise ValueError("systematic resampling needs a positive, finite total weight")
+    cum /= cum[-1]  # first, so that a tiny total weight cannot overflow m / W
+    cum *= m
+    below = (cum + (1.0 - rng.random())).astype(np.intp)
     np.minimum(below, m, out=below)
     return np.repeat(np.arange(m), np.diff(below, prepend=0))
 
