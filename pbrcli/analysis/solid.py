@@ -90,7 +90,7 @@ def convex_hull_mesh(points: FloatArray) -> tuple[FloatArray, IntArray]:
     return np.asarray(points, dtype=float), tris
 
 
-def poisson_mesh(points: FloatArray, spacing: float, depth: int = 8) -> tuple[FloatArray, IntArray]:
+def poisson_mesh(points: FloatArray, spacing: float, depth: int = 7) -> tuple[FloatArray, IntArray]:
     """Open3D screened Poisson surface of ``points`` with normals pointing away from their centroid."""
     import open3d as o3d
 
@@ -169,7 +169,7 @@ class SolidBuilder:
     may bulge a little past the points, never far).
     """
 
-    def __init__(self, method: str = "poisson", poisson_depth: int = 8) -> None:
+    def __init__(self, method: str = "poisson", poisson_depth: int = 7) -> None:
         if method not in ("poisson", "convex_hull"):
             raise ValueError(f"unknown surface method {method!r}")
         self.method = method
