@@ -1,0 +1,247 @@
+"""Pose refinement of a mapping pass: RGB-D odometry edges in a pose graph anchored to the logged poses.
+
+The flight controller's poses drift by decimetres, far more than a TSDF
+voxel, but the drift is slow: between frames close in time or in space the
+logged relative pose is nearly right. So
+
+1. for pairs of frames that see the same surface (neighbours in time, and
+   "loop" pairs whose logged camera centres are close and whose optical
+   axes agree), Open3D's multi-scale hybrid RGB-D odometry
+   (photometric + point-to-plane) refines the relative pose ``T_j_i``
+   starting from the logged one; a pair is kept when its fitness (share of
+   pixels with a correspondence) is high enough and its correction stays
+   within what drift can explain;
+2. a pose graph holds one node per frame and one fixed anchor node (the
+   world); odometry edges carry the information matrix of their
+   correspondences, and each frame has a weak prior edge to the anchor, its
+   logged pose ``T_w_c`` with information ``diag(1/s_r^2 I, 1/s_t^2 I)``
+   (``s_t`` = prior translation std, m; ``s_r`` = prior rotation std, rad);
+3. Levenberg-Marquardt (Open3D ``global_optimization``) finds the poses
+   that agree with the odometry and, among those, stay closest to the
+   logged ones: the relative geometry comes from the images and the
+   placement in the world from the log, so the cloud stays georeferenced.
+
+Each frame's correction is reported as ``|t_refined - t_logged|`` (m) and
+the angle of ``R_logged^T R_refined`` (deg).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbrcli.geometry.camera import CameraModel
+from pbrcli.geometry.se3 import invert
+from pbrcli.reconstruction.rgbd import clean_depth, open3d_intrinsics, to_tensor
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RefinementResult:
+    """Refined camera-to-world poses (N, 4, 4) and each pose's correction (m, deg); edge counts."""
+
+    T_w_c: FloatArray
+    translation_correction: FloatArray
+    rotation_correction_deg: FloatArray
+    n_edges: int
+    n_rejected: int
+
+    def summary(self) -> dict[str, float | int]:
+        """Median and maximum corrections, and edge counts, for reconstruction.json."""
+        t, r = self.translation_correction, self.rotation_correction_deg
+        if len(t) == 0:
+            return {"edges": self.n_edges, "rejected_edges": self.n_rejected}
+        return {"translation_median_m": float(np.median(t)), "translation_max_m": float(t.max()),
+                "rotation_median_deg": float(np.median(r)), "rotation_max_deg": float(r.max()),
+                "edges": self.n_edges, "rejected_edges": self.n_rejected}
+
+
+def pose_corrections(T_before: FloatArray, T_after: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Per pose: translation change (m) and rotation angle of ``R_before^T R_after`` (deg)."""
+    dt = np.linalg.norm(T_after[:, :3, 3] - T_before[:, :3, 3], axis=1)
+    R = np.einsum("nji,njk->nik", T_before[:, :3, :3], T_after[:, :3, :3])
+    cos = np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    return dt, np.degrees(np.arccos(cos))
+
+
+def candidate_pairs(T_w_c: FloatArray, neighbours: int, loop_distance: float,
+                    loop_angle_deg: float, max_loops_per_frame: int) -> list[tuple[int, int]]:
+    """Pairs (i, j), i < j, to register: j - i <= ``neighbours``, plus loop pairs.
+
+    A loop pair has camera centres within ``loop_distance`` (m) and optical
+    axes within ``loop_angle_deg``; each frame gets at most
+    ``max_loops_per_frame`` of them, the closest first.
+    """
+    n = len(T_w_c)
+    pairs = {(i, j) for i in range(n) for j in range(i + 1, min(n, i + neighbours + 1))}
+    c = T_w_c[:, :3, 3]
+    z = T_w_c[:, :3, 2]
+    d = np.linalg.norm(c[:, None] - c[None], axis=2)
+    cos = z @ z.T
+    ok = (d <= loop_distance) & (cos >= np.cos(np.radians(loop_angle_deg)))
+    idx = np.arange(n)
+    ok &= (idx[None, :] - idx[:, None]) > neighbours
+    for i in range(n):
+        js = np.flatnonzero(ok[i])
+        for j in js[np.argsort(d[i, js])][:max_loops_per_frame]:
+            pairs.add((i, int(j)))
+    return sorted(pairs)
+
+
+class PoseRefiner:
+    """Refines the logged camera poses of a pass (see the module text for the model).
+
+    Parameters
+    ----------
+    camera : CameraModel
+        Intrinsics of the (registered) RGB-D frames.
+    depth_min, depth_max : float
+        Depth range used (m).
+    max_width : int
+        Frames wider than this are downsampled (by an integer factor) for odometry: speed.
+    neighbours, loop_distance, loop_angle_deg, max_loops_per_frame
+        Pair selection, see :func:`candidate_pairs`.
+    min_fitness : float
+        Odometry results with a smaller share of corresponding pixels are rejected.
+    max_correction, max_correction_deg : float
+        A neighbour pair's relative pose moved by more than this (m, deg) from the logged one is rejected.
+    loop_tolerance, loop_tolerance_deg : float
+        A loop pair must agree this well (m, deg) with the poses refined from neighbour pairs.
+    prior_translation_std, prior_rotation_std_deg : float
+        Std of the priors tying each frame to its logged pose (m, deg).
+    """
+
+    def __init__(self, camera: CameraModel, depth_min: float, depth_max: float, max_width: int = 320,
+                 neighbours: int = 2, loop_distance: float = 1.5, loop_angle_deg: float = 35.0,
+                 max_loops_per_frame: int = 2, min_fitness: float = 0.3, max_correction: float = 0.5,
+                 max_correction_deg: float = 10.0, prior_translation_std: float = 0.3,
+                 prior_rotation_std_deg: float = 2.0, loop_tolerance: float = 0.05,
+                 loop_tolerance_deg: float = 2.0) -> None:
+        self.camera = camera
+        self.depth_min, self.depth_max = depth_min, depth_max
+        self.factor = max(1, int(np.ceil(camera.width / max_width)))
+        self.neighbours = neighbours
+        self.loop_distance, self.loop_angle_deg = loop_distance, loop_angle_deg
+        self.max_loops_per_frame = max_loops_per_frame
+        self.min_fitness = min_fitness
+        self.max_correction, self.max_correction_deg = max_correction, max_correction_deg
+        self.prior_t, self.prior_r = prior_translation_std, np.radians(prior_rotation_std_deg)
+        self.loop_tolerance, self.loop_tolerance_deg = loop_tolerance, loop_tolerance_deg
+
+    def _small(self, color: NDArray[np.uint8], depth: NDArray[np.floating]) -> tuple[FloatArray, FloatArray]:
+        f = self.factor
+        d = clean_depth(depth, self.depth_min, self.depth_max)
+        c = np.asarray(color, dtype=np.float32) * np.float32(1.0 / 255.0)
+        if f > 1:
+            h, w = (d.shape[0] // f) * f, (d.shape[1] // f) * f
+            # Nearest sampling for depth: averaging would invent depth at edges.
+            d = d[f // 2:h:f, f // 2:w:f]
+            c = c[:h, :w].reshape(h // f, f, w // f, f, 3).mean(axis=(1, 3))
+        return np.ascontiguousarray(c, dtype=np.float32), np.ascontiguousarray(d, dtype=np.float32)
+
+    def _intrinsics(self) -> FloatArray:
+        f = self.factor
+        K = np.asarray(self.camera.K, dtype=np.float64).copy()
+        if f > 1:
+            # Pixel i of the small image is pixel f*i + f//2 of the full one.
+            K[0, 0] /= f
+            K[1, 1] /= f
+            K[0, 2] = (K[0, 2] - f // 2) / f
+            K[1, 2] = (K[1, 2] - f // 2) / f
+        small = CameraModel(K, self.camera.width // f, self.camera.height // f)
+        return open3d_intrinsics(small)
+
+    def _add_edges(self, graph: Any, imgs: list[Any], K: Any, T_init: FloatArray,
+                   pairs: list[tuple[int, int]], max_dt: float, max_dr_deg: float,
+                   uncertain: bool) -> tuple[int, int]:
+        """Register ``pairs`` by RGB-D odometry from the relative poses of ``T_init``; add the good ones."""
+        import open3d as o3d
+
+        reg = o3d.pipelines.registration
+        odo = o3d.t.pipelines.odometry
+        criteria = [odo.OdometryConvergenceCriteria(20), odo.OdometryConvergenceCriteria(10),
+                    odo.OdometryConvergenceCriteria(5)]
+        added = rejected = 0
+        for i, j in pairs:
+            init = invert(T_init[j]) @ T_init[i]  # source i -> target j
+            try:
+                res = odo.rgbd_odometry_multi_scale(
+                    imgs[i], imgs[j], K, to_tensor(init), 1.0, self.depth_max, criteria,
+                    odo.Method.Hybrid)
+            except RuntimeError:
+                rejected += 1
+                continue
+            T_ji = res.transformation.numpy().astype(np.float64)
+            dt, dr = pose_corrections(init[None], T_ji[None])
+            if (not np.all(np.isfinite(T_ji)) or res.fitness < self.min_fitness
+                    or dt[0] > max_dt or dr[0] > max_dr_deg):
+                rejected += 1
+                continue
+            info = odo.compute_odometry_information_matrix(
+                imgs[i].depth, imgs[j].depth, K, to_tensor(T_ji), 0.07, 1.0, self.depth_max).numpy()
+            graph.edges.append(reg.PoseGraphEdge(i + 1, j + 1, T_ji, info.astype(np.float64),
+                                                 uncertain=uncertain))
+            added += 1
+        return added, rejected
+
+    @staticmethod
+    def _optimise(graph: Any, n: int) -> FloatArray:
+        """Levenberg-Marquardt over the graph with the anchor (node 0) fixed; the frames' poses."""
+        import open3d as o3d
+
+        reg = o3d.pipelines.registration
+        option = reg.GlobalOptimizationOption(max_correspondence_distance=0.07, edge_prune_threshold=0.25,
+                                              preference_loop_closure=1.0, reference_node=0)
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+            reg.global_optimization(graph, reg.GlobalOptimizationLevenbergMarquardt(),
+                                    reg.GlobalOptimizationConvergenceCriteria(), option)
+        anchor = invert(np.asarray(graph.nodes[0].pose))
+        return np.array([anchor @ np.asarray(graph.nodes[i + 1].pose) for i in range(n)])
+
+    def step(self, colors: list[NDArray[np.uint8]], depths: list[NDArray[np.floating]],
+             T_w_c: FloatArray) -> RefinementResult:
+        """Refine the poses (N, 4, 4) of the frames ``colors[i]``, ``depths[i]``."""
+        import open3d as o3d
+
+        reg = o3d.pipelines.registration
+        n = len(T_w_c)
+        T_log = np.asarray(T_w_c, dtype=np.float64)
+        if n < 2:
+            return RefinementResult(T_log.copy(), np.zeros(n), np.zeros(n), 0, 0)
+        K = to_tensor(self._intrinsics())
+        imgs = []
+        for c, d in zip(colors, depths, strict=True):
+            cs, ds = self._small(c, d)
+            imgs.append(o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(to_tensor(cs)),
+                                                 o3d.t.geometry.Image(to_tensor(ds))))
+        graph = reg.PoseGraph()
+        graph.nodes.append(reg.PoseGraphNode(np.eye(4)))  # node 0: the world anchor, fixed
+        prior_info = np.diag([1 / self.prior_r ** 2] * 3 + [1 / self.prior_t ** 2] * 3)
+        for i in range(n):
+            graph.nodes.append(reg.PoseGraphNode(T_log[i]))
+            graph.edges.append(reg.PoseGraphEdge(i + 1, 0, T_log[i], prior_info, uncertain=False))
+        pairs = candidate_pairs(T_log, self.neighbours, self.loop_distance,
+                                self.loop_angle_deg, self.max_loops_per_frame)
+        chain = [(i, j) for i, j in pairs if j - i <= self.neighbours]
+        loops = [(i, j) for i, j in pairs if j - i > self.neighbours]
+        # Stage 1: neighbours in time, started from the logged relative poses
+        # (drift between them is small). Stage 2: loop pairs, started from the
+        # stage-1 poses, because the log's drift between passes that are far
+        # apart in time (decimetres) is beyond odometry's basin of convergence;
+        # a loop result must agree with stage 1 to within loop_tolerance.
+        e1, r1 = self._add_edges(graph, imgs, K, T_log, chain, self.max_correction,
+                                 self.max_correction_deg, uncertain=False)
+        T_mid = self._optimise(graph, n) if e1 else T_log.copy()
+        e2, r2 = self._add_edges(graph, imgs, K, T_mid, loops, self.loop_tolerance,
+                                 self.loop_tolerance_deg, uncertain=True)
+        if e2:
+            self._optimise(graph, n)
+        n_edges, n_rejected = e1 + e2, r1 + r2
+        anchor = invert(np.asarray(graph.nodes[0].pose))
+        T_ref = np.array([anchor @ np.asarray(graph.nodes[i + 1].pose) for i in range(n)])
+        dt, dr = pose_corrections(T_log, T_ref)
+        return RefinementResult(T_ref, dt, dr, n_edges, n_rejected)

@@ -1,0 +1,88 @@
+"""Pose refinement: RGB-D odometry in a pose graph anchored to the logged poses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pbrcli.geometry.camera import CameraModel
+from pbrcli.geometry.se3 import invert, transform_points
+from pbrcli.reconstruction.quality import align_to_mesh, measure
+from pbrcli.reconstruction.refine import PoseRefiner, candidate_pairs, pose_corrections
+from pbrcli.reconstruction.rgbd import TsdfIntegrator
+from pbrcli.reconstruction.synthetic import (
+    Renderer,
+    circle_poses,
+    make_scene,
+    perturb,
+    smooth_pose_error,
+)
+
+
+@pytest.fixture(scope="module")
+def pass_() -> tuple:
+    scene = make_scene(np.random.default_rng(0))
+    cam = CameraModel.from_fov(160, 120, 70)
+    truth = circle_poses(np.zeros(2), 2.1, (1.2, 2.0), 16, 0.3)
+    r = Renderer(scene, cam)
+    frames = [r.render(T) for T in truth]
+    logged = perturb(truth, smooth_pose_error(len(truth), np.random.default_rng(1), 0.2, 0.5))
+    return scene, cam, truth, frames, logged
+
+
+def _relative_errors(truth: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    rel_t = np.array([invert(truth[i]) @ truth[i + 1] for i in range(len(truth) - 1)])
+    rel_p = np.array([invert(poses[i]) @ poses[i + 1] for i in range(len(poses) - 1)])
+    return pose_corrections(rel_t, rel_p)[0]
+
+
+def _shape_quality(scene: object, cam: CameraModel, frames: list, poses: np.ndarray) -> tuple[float, float]:
+    tsdf = TsdfIntegrator(cam, 0.015, 4.0, 0.3, 3.5)
+    for (c, d), T in zip(frames, poses, strict=True):
+        tsdf.step(c, d, T)
+    pts = tsdf.extract().points
+    pts = pts[np.hypot(pts[:, 0], pts[:, 1]) < 1.5]
+    T = align_to_mesh(pts, scene.vertices, scene.triangles, np.random.default_rng(3))  # type: ignore[attr-defined]
+    q = measure(transform_points(T, pts), scene.vertices, scene.triangles,  # type: ignore[attr-defined]
+                scene.rock_triangles, 0.0, np.random.default_rng(2), region=(np.zeros(2), 1.2),  # type: ignore[attr-defined]
+                n_samples=4000)
+    return q.accuracy, q.completeness
+
+
+def test_refinement_makes_the_frames_agree(pass_: tuple) -> None:
+    scene, cam, truth, frames, logged = pass_
+    res = PoseRefiner(cam, 0.3, 4.0).step([f[0] for f in frames], [f[1] for f in frames], logged)
+    before = np.median(_relative_errors(truth, logged))
+    after = np.median(_relative_errors(truth, res.T_w_c))
+    assert after < 0.3 * before, (before, after)
+    assert res.n_edges >= len(truth) - 1
+    # Anchored: the refined poses stay where the log put them, give or take the drift.
+    assert res.translation_correction.max() < 0.5
+    s = res.summary()
+    assert s["edges"] == res.n_edges and s["translation_max_m"] == pytest.approx(res.translation_correction.max())
+    acc_log, comp_log = _shape_quality(scene, cam, frames, logged)
+    acc_ref, comp_ref = _shape_quality(scene, cam, frames, res.T_w_c)
+    assert acc_ref < 0.005 and acc_ref < acc_log
+    assert comp_ref > 0.95 and comp_ref > comp_log
+
+
+def test_refinement_of_exact_poses_changes_little(pass_: tuple) -> None:
+    _, cam, truth, frames, _ = pass_
+    res = PoseRefiner(cam, 0.3, 4.0).step([f[0] for f in frames[:6]], [f[1] for f in frames[:6]], truth[:6])
+    assert np.median(res.translation_correction) < 0.01
+    assert np.median(res.rotation_correction_deg) < 0.3
+
+
+def test_candidate_pairs_neighbours_and_loops() -> None:
+    poses = circle_poses(np.zeros(2), 2.0, (1.0, 1.5), 8, 0.0)
+    pairs = candidate_pairs(poses, 1, 0.6, 30.0, 1)
+    assert (0, 1) in pairs and (0, 2) not in pairs
+    assert (0, 8) in pairs  # the same angle on the next circle, 0.5 m above
+    assert all(i < j for i, j in pairs)
+
+
+def test_single_frame_is_returned_unchanged(pass_: tuple) -> None:
+    _, cam, truth, frames, _ = pass_
+    res = PoseRefiner(cam, 0.3, 4.0).step([frames[0][0]], [frames[0][1]], truth[:1])
+    np.testing.assert_array_equal(res.T_w_c, truth[:1])
+    assert res.n_edges == 0
