@@ -96,9 +96,12 @@ def test_distorted_boxes_are_undistorted() -> None:
 
 def test_pose_memory_is_bounded() -> None:
     fa = FrameAssembler(CAM, T_B_C, 0.5)
-    for k in range(3000):  # 100 s at 30 Hz
+    sizes = []
+    for k in range(30000):  # 1000 s at 30 Hz
         fa.add_pose(pose(k / 30.0, 0.0))
-    assert len(fa.poses) < 400  # ~10 s kept
+        sizes.append(len(fa.poses))
+    assert max(sizes) <= 2 * 10 * 30 + 2  # at most ~2 x POSE_MEMORY_S of poses are kept
+    assert max(sizes[-3000:]) == max(sizes[3000:6000])  # and it does not grow with the log
 
 
 def test_ground_estimate_rule() -> None:

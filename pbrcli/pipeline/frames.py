@@ -14,6 +14,7 @@ stamp before the first pose, after the last one, or inside a gap longer than
 
 from __future__ import annotations
 
+import math
 from collections import Counter, deque
 from dataclasses import dataclass
 
@@ -23,7 +24,6 @@ from numpy.typing import NDArray
 from pbrcli.data import Detections, PoseStamped
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.interpolate import PoseInterpolator
-from pbrcli.geometry.se3 import make_transform
 
 FloatArray = NDArray[np.float64]
 
@@ -89,17 +89,38 @@ def validate_boxes(boxes: FloatArray, scores: FloatArray, camera: CameraModel,
     s = np.asarray(scores, dtype=float).reshape(-1)
     if s.shape[0] != b.shape[0]:
         s = np.ones(b.shape[0])
-    finite = np.all(np.isfinite(b), axis=1) & np.isfinite(s)
-    with np.errstate(invalid="ignore"):
-        inverted = finite & ((b[:, 2] <= b[:, 0]) | (b[:, 3] <= b[:, 1]))
-        tol = BOX_TOLERANCE_PX
-        outside = finite & ~inverted & (
-            (b[:, 0] < -tol) | (b[:, 1] < -tol)
-            | (b[:, 2] > camera.width + tol) | (b[:, 3] > camera.height + tol))
-    ok = finite & ~inverted & ~outside
-    dropped = {"nan": int(np.sum(~finite)), "inverted": int(np.sum(inverted)),
-               "outside_image": int(np.sum(outside))}
-    return ok, {k: v for k, v in dropped.items() if v}
+    # a detection message holds a handful of boxes: plain floats beat a dozen tiny numpy calls
+    tol = BOX_TOLERANCE_PX
+    w, h = camera.width + tol, camera.height + tol
+    ok = np.ones(b.shape[0], dtype=bool)
+    dropped: dict[str, int] = {}
+    for i, ((x0, y0, x1, y1), sc) in enumerate(zip(b.tolist(), s.tolist(), strict=True)):
+        if not all(math.isfinite(v) for v in (x0, y0, x1, y1, sc)):
+            reason = "nan"
+        elif x1 <= x0 or y1 <= y0:
+            reason = "inverted"
+        elif x0 < -tol or y0 < -tol or x1 > w or y1 > h:
+            reason = "outside_image"
+        else:
+            continue
+        ok[i] = False
+        dropped[reason] = dropped.get(reason, 0) + 1
+    return ok, dropped
+
+
+def quaternion_matrix(q_xyzw: FloatArray) -> FloatArray:
+    """Rotation matrix (3, 3) of a unit quaternion x, y, z, w.
+
+    ``R = I + 2 w [v]x + 2 [v]x^2`` written out; the same as
+    :func:`pbrcli.geometry.se3.quat_to_matrix` without scipy's per-call cost
+    (this runs for every frame).
+    """
+    x, y, z, w = (float(v) for v in q_xyzw)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
 
 
 def undistort_boxes(boxes: FloatArray, camera: CameraModel) -> FloatArray:
@@ -186,7 +207,9 @@ class FrameAssembler:
         # Detections are logged late, but not later than POSE_MEMORY_S: older poses go,
         # so memory does not grow with the log's length.
         oldest = self._held[0][0].t if self._held else last
-        if oldest is not None and np.isfinite(oldest):
+        first = self.poses.first_stamp
+        if (oldest is not None and first is not None and math.isfinite(oldest)
+                and oldest - first > 2 * POSE_MEMORY_S):  # trim now and then, not on every pose
             self.poses.forget_before(oldest - POSE_MEMORY_S)
         return ready
 
@@ -215,7 +238,9 @@ class FrameAssembler:
             self.boxes_dropped[reason] += n
             self._skip(t, f"box_{reason}", n)
         boxes = undistort_boxes(raw[ok], self.camera)
-        T_w_b = make_transform(pose[0], pose[1])
+        T_w_b = np.eye(4)
+        T_w_b[:3, :3] = quaternion_matrix(pose[1])
+        T_w_b[:3, 3] = pose[0]
         self.frames_used += 1
         return Frame(t=float(t), log_time=float(log_time), T_w_b=T_w_b, T_w_c=T_w_b @ self.T_b_c,
                      camera=self.camera, boxes=boxes,

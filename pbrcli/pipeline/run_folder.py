@@ -49,6 +49,13 @@ def jsonable(value: Any) -> Any:
     return value
 
 
+def _json_default(value: Any) -> Any:
+    """numpy values for json.dumps (non-finite floats are caught by allow_nan=False)."""
+    if isinstance(value, np.ndarray | np.generic):
+        return value.tolist()
+    raise TypeError(f"cannot write {type(value).__name__} as JSON")
+
+
 class EventLog:
     """``events.jsonl`` as a stream: events sorted by ``t``, ties in the order they came.
 
@@ -71,7 +78,10 @@ class EventLog:
     def add(self, event: Mapping[str, Any]) -> None:
         """Queue one event (its ``t`` must be a finite number)."""
         t = float(event["t"])
-        line = json.dumps(jsonable(event), sort_keys=True, allow_nan=False)
+        try:
+            line = json.dumps(event, sort_keys=True, allow_nan=False, default=_json_default)
+        except ValueError:  # a NaN or infinity somewhere: the slow path writes it as null
+            line = json.dumps(jsonable(event), sort_keys=True, allow_nan=False)
         heapq.heappush(self._heap, (t, self._seq, line))
         self._seq += 1
         self.count += 1
