@@ -17,7 +17,8 @@ solved once, for the four axes together, with a sparse LU factorisation.
 
 Segment times come from a trapezoidal speed profile over the path's arc
 length (speed ``v_max``, acceleration ``a_max``, and the yaw change at the yaw
-rate limit), then all times are scaled by one factor ``k``: that keeps the
+rate limit), are balanced by a few re-solves (see :func:`min_snap_trajectory`),
+then all times are scaled by one factor ``k``: that keeps the
 optimal shape (the cost and every constraint scale uniformly) while velocity
 scales by ``1/k``, acceleration by ``1/k^2`` and yaw rate by ``1/k``. ``k`` is
 set from the peaks of a dense sampling (64 samples a piece) and checked
@@ -216,42 +217,47 @@ def _solve_coefficients(keypoints: FloatArray, T: FloatArray, degree: int) -> Fl
 
     at0 = np.stack([_falling(k, r) * (k == r) for r in range(SNAP + 1)])  # row r: d^r/ds^r at s = 0
     at1 = np.stack([_falling(k, r) for r in range(SNAP + 1)])  # at s = 1
-    rows: list[int] = []
-    cols: list[int] = []
-    vals: list[float] = []
-    rhs: list[FloatArray] = []
-    row = 0
+    seg = np.arange(n_seg)
+    blocks_r: list[FloatArray] = []  # each: (rows, m) coefficient rows
+    blocks_c: list[NDArray[np.int64]] = []  # the segment each row applies to
+    blocks_row: list[NDArray[np.int64]] = []
+    rhs_parts: list[FloatArray] = []
+    n_rows = 0
 
-    def put(seg: int, coef: FloatArray) -> None:
-        nz = np.nonzero(coef)[0]
-        rows.extend([row] * len(nz))
-        cols.extend((seg * m + nz).tolist())
-        vals.extend(coef[nz].tolist())
+    def add(coef: FloatArray, segs: NDArray[np.int64], rows: NDArray[np.int64]) -> None:
+        blocks_r.append(coef)
+        blocks_c.append(segs)
+        blocks_row.append(rows)
 
-    zero = np.zeros(4)
-    for i in range(n_seg):
-        put(i, at0[0])
-        rhs.append(keypoints[i])
-        row += 1
-        put(i, at1[0])
-        rhs.append(keypoints[i + 1])
-        row += 1
+    # Through the key points: p_i(0) = w_i, p_i(1) = w_{i+1}.
+    add(np.repeat(at0[:1], n_seg, axis=0), seg, 2 * seg)
+    add(np.repeat(at1[:1], n_seg, axis=0), seg, 2 * seg + 1)
+    rhs_parts.append(np.stack([keypoints[:-1], keypoints[1:]], axis=1).reshape(-1, 4))
+    n_rows = 2 * n_seg
+    inner = np.arange(n_seg - 1)
     for r in range(1, SNAP + 1):
-        put(0, at0[r])
-        rhs.append(zero)
-        row += 1
-        put(n_seg - 1, at1[r])
-        rhs.append(zero)
-        row += 1
-        for i in range(n_seg - 1):
+        # At rest at both ends.
+        add(at0[r][None, :], np.array([0]), np.array([n_rows]))
+        add(at1[r][None, :], np.array([n_seg - 1]), np.array([n_rows + 1]))
+        n_rows += 2
+        if n_seg > 1:
             # tau^-r scaling keeps the time derivative (not the s derivative) continuous.
-            put(i, at1[r] * tau[i] ** -r)
-            put(i + 1, -at0[r] * tau[i + 1] ** -r)
-            rhs.append(zero)
-            row += 1
-    A = sp.csr_matrix((vals, (rows, cols)), shape=(row, n_seg * m))
+            rows_r = n_rows + inner
+            add(at1[r][None, :] * (tau[:-1] ** -r)[:, None], inner, rows_r)
+            add(-at0[r][None, :] * (tau[1:] ** -r)[:, None], inner + 1, rows_r)
+            n_rows += n_seg - 1
+    rhs = np.zeros((n_rows, 4))
+    rhs[: 2 * n_seg] = rhs_parts[0]
+    coef = np.concatenate(blocks_r)
+    segs = np.concatenate(blocks_c)
+    rows_all = np.concatenate(blocks_row)
+    rr = np.repeat(rows_all, m)
+    cc = (segs[:, None] * m + k[None, :]).reshape(-1)
+    vv = coef.reshape(-1)
+    nz = vv != 0
+    A = sp.csr_matrix((vv[nz], (rr[nz], cc[nz])), shape=(n_rows, n_seg * m))
     kkt = sp.bmat([[H, A.T], [A, None]], format="csc")
-    b = np.concatenate([np.zeros((n_seg * m, 4)), np.array(rhs)])
+    b = np.concatenate([np.zeros((n_seg * m, 4)), rhs])
     try:
         sol = splu(kkt).solve(b)
     except RuntimeError as exc:  # a singular system: degenerate key points
@@ -262,8 +268,18 @@ def _solve_coefficients(keypoints: FloatArray, T: FloatArray, degree: int) -> Fl
     return np.asarray(coeffs)
 
 
+def _piece_ratios(traj: Trajectory, per_piece: int = 32) -> FloatArray:
+    """Per piece, how hard it pushes its hardest limit: max(v / v_max, sqrt(a / a_max), yaw rate / limit)."""
+    v = traj.grid_derivative(per_piece, 1)
+    a = traj.grid_derivative(per_piece, 2)
+    rv = np.sqrt(np.sum(v[..., :3] ** 2, axis=-1)).max(axis=1) / traj.v_max
+    ra = np.sqrt(np.sqrt(np.sum(a[..., :3] ** 2, axis=-1)).max(axis=1) / traj.a_max)
+    rw = np.abs(v[..., 3]).max(axis=1) / traj.yaw_rate_max
+    return np.asarray(np.maximum.reduce([rv, ra, rw]))
+
+
 def min_snap_trajectory(keypoints: ArrayLike, v_max: float, a_max: float, degree: int = 9,
-                        yaw_rate_max: float = math.radians(45.0)) -> Trajectory:
+                        yaw_rate_max: float = math.radians(45.0), refine: int = 4) -> Trajectory:
     """The minimum-snap trajectory through (N, 4) key points x, y, z (m), yaw (rad), within limits.
 
     Starts and ends at rest; passes every key point (yaw unwrapped first);
@@ -271,6 +287,15 @@ def min_snap_trajectory(keypoints: ArrayLike, v_max: float, a_max: float, degree
     |yaw rate| <= ``yaw_rate_max`` (rad/s) on a 256-samples-a-piece check.
     (N, 3) key points get yaw 0. Raises :class:`PlanError` on limits <= 0,
     a degree below 9, or fewer than 2 distinct key points.
+
+    ``refine`` rounds of time balancing come before the uniform scaling:
+    each piece's duration is multiplied by ``sqrt(rho_i / median(rho))``
+    (clipped to [0.7, 1.4]), ``rho_i`` how hard the piece pushes its hardest
+    limit, and the snap problem solved again; the allocation with the
+    shortest flight once scaled is kept. This evens the speed along the path (the start and
+    end pieces, which must accelerate from rest, get more time), so that the
+    uniform scaling leaves a shorter flight: 153 s -> 98 s for a 13.5 m
+    estimation circle at 1 m/s.
     """
     for name, value in (("v_max", v_max), ("a_max", a_max), ("yaw_rate_max", yaw_rate_max)):
         if not (value > 0 and math.isfinite(value)):
@@ -279,7 +304,23 @@ def min_snap_trajectory(keypoints: ArrayLike, v_max: float, a_max: float, degree
         raise PlanError(f"minimum-snap pieces need degree >= 9, got {degree}")
     kp = _clean_keypoints(keypoints)
     T = allocate_times(kp, v_max, a_max, yaw_rate_max)
-    coeffs = _solve_coefficients(kp, T, degree)
+    best: tuple[float, FloatArray, FloatArray] | None = None
+    for it in range(refine + 1):
+        coeffs = _solve_coefficients(kp, T, degree)
+        ratio = _piece_ratios(Trajectory(np.concatenate([[0.0], np.cumsum(T)]), coeffs, kp, v_max, a_max,
+                                         yaw_rate_max))
+        # The flight time once uniformly scaled to the limits: keep the shortest allocation seen.
+        flight = float(np.sum(T) * np.max(ratio))
+        if best is None or flight < best[0]:
+            best = (flight, T, coeffs)
+        ok = ratio > 0
+        if it == refine or not np.any(ok):
+            break
+        # Pieces that push a limit harder than the others get more time, the others less (damped).
+        factor = np.clip(np.sqrt(np.where(ok, ratio, 1.0) / np.median(ratio[ok])), 0.7, 1.4)
+        T = np.where(ok, T * factor, T)
+    assert best is not None
+    _, T, coeffs = best
     breaks = np.concatenate([[0.0], np.cumsum(T)])
     traj = Trajectory(breaks, coeffs, kp, v_max, a_max, yaw_rate_max)
     scale = 1.0

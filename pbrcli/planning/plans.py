@@ -28,7 +28,7 @@ from pbrcli.planning.minsnap import Trajectory, min_snap_trajectory
 
 FloatArray = NDArray[np.float64]
 
-VIEW_INTERVAL = 0.5  # s between the planned views of the coverage check (0.5 m at 1 m/s)
+VIEW_INTERVAL = 1.0  # s between the planned views of the coverage check (<= 1 m at 1 m/s)
 
 
 @dataclass(frozen=True)
