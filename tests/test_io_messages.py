@@ -301,7 +301,7 @@ def test_vision_msgs_without_stored_definition_guesses_the_layout(tmp_path: Path
         with open_log(path) as log:
             dets = [conv.to_detections(m.decode(), m.msgtype) for m in log.messages([DETS])]
     assert [len(d) for d in dets] == [1, 2] and dets[1].labels == ("pbr", "7")
-    assert any(issubclass(w.category, LogWarning) and "foxy" in str(w.message) for w in caught)
+    assert any(issubclass(w.category, LogWarning) and "foxy layout" in str(w.message) for w in caught)
 
 
 def test_writer_builds_messages_with_defaults() -> None:

@@ -139,16 +139,18 @@ def command(logs: tuple[Path, ...], as_json: bool, topics: tuple[str, ...]) -> N
     Several ROS 1 bags given together are read as one log, merged in time.
     """
     overrides = parse_topic_overrides(topics)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", LogWarning)  # printed once below, from log.warnings
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", LogWarning)
         with open_log(list(logs)) as log:
             if log.message_count == 0:
                 raise LogError("the log holds no messages: nothing to inspect or replay", log.path)
             roles = find_roles(log.topics, overrides)
             probes = probe_roles(log, roles)
             rep = report(log, roles, probes)
-    for w in rep["warnings"]:
-        click.echo(f"pbrmap: warning: {rep['files'][0]}: {w}", err=True)
+    # LogWarnings already name the file; keep each once, in order.
+    rep["warnings"] = list(dict.fromkeys(str(w.message) for w in caught if issubclass(w.category, LogWarning)))
+    for text in rep["warnings"]:
+        click.echo(f"pbrmap: warning: {text}", err=True)
     if as_json:
         click.echo(json.dumps(rep, indent=2, sort_keys=True))
     else:

@@ -157,7 +157,14 @@ class RosbagsBackend:
             yield t_ns, conn.topic, (decompress(raw) if decompress else raw)
 
     def decode(self, topic: str, msgtype: str, raw: bytes | memoryview) -> Any:
-        """Deserialize with the log's store (ROS 1 or CDR); see the module notes on vision_msgs."""
+        """Deserialize with the log's store (ROS 1 or CDR).
+
+        When the bytes do not fit the definition used, other definitions of the
+        same type are tried once per topic, and the one that fits is kept (with a
+        :class:`LogWarning`): for a stored definition, the standard one (some test
+        bags store stub definitions); for vision_msgs without a stored
+        definition, the other released layouts.
+        """
         store = self._alt_stores.get(topic, self.typestore)
         if msgtype not in store.fielddefs:
             raise log_error(f"topic {topic}: message type {msgtype} has no definition in the log or in pbrmap",
@@ -165,20 +172,29 @@ class RosbagsBackend:
         try:
             return self._deserialize(store, raw, msgtype)
         except (SerdeError, *_RUNTIME_ERRORS) as exc:
-            guessed = msgtype.startswith("vision_msgs/") and msgtype not in self._defined
-            if guessed and topic not in self._alt_stores:
-                # ROS 1 bags always store definitions, so only the ROS 2 layouts are candidates.
-                for layout in [x for x in VISION_LAYOUTS if x != "noetic" or self.ros1]:
-                    alt = build_typestore(ros1=self.ros1, distro=self._distro, vision_layout=layout)
+            if topic not in self._alt_stores:
+                for what, alt in self._alternatives(msgtype):
                     try:
                         msg = self._deserialize(alt, raw, msgtype)
                     except (SerdeError, *_RUNTIME_ERRORS):
                         continue
                     self._alt_stores[topic] = alt
-                    warnings.warn(f"topic {topic}: no stored definition; decoded as the {layout} layout of {msgtype}",
-                                  LogWarning, stacklevel=3)
+                    warnings.warn(f"{self.paths[0]}: topic {topic}: the bytes do not fit the definition of "
+                                  f"{msgtype} in use; decoded with {what}", LogWarning, stacklevel=3)
                     return msg
             raise BadMessage(f"topic {topic}: cannot deserialize {msgtype}: {one_line(exc)}") from None
+
+    def _alternatives(self, msgtype: str) -> Iterator[tuple[str, Any]]:
+        """Other type stores that define ``msgtype`` differently, most likely first."""
+        if msgtype in self._defined:
+            std = build_typestore(ros1=self.ros1, distro=self._distro)
+            if msgtype in std.fielddefs and std.fielddefs[msgtype] != self.typestore.fielddefs[msgtype]:
+                yield "the standard definition (the stored one does not match)", std
+        elif msgtype.startswith("vision_msgs/"):
+            # ROS 1 bags always store definitions, so only the ROS 2 layouts are candidates.
+            for layout in [x for x in VISION_LAYOUTS if x != "noetic" or self.ros1]:
+                yield f"the {layout} layout", build_typestore(ros1=self.ros1, distro=self._distro,
+                                                               vision_layout=layout)
 
     def _deserialize(self, store: Any, raw: bytes | memoryview, msgtype: str) -> Any:
         if self.ros1:
