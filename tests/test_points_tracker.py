@@ -375,3 +375,24 @@ def test_a_straight_search_pass_with_the_authors_camera_mount() -> None:
     target = tracker.targets[1]
     assert target.state == TargetState.CONVERGING and target.n_updates >= cfg.min_updates_for_state_change
     assert np.linalg.norm(target.centre - rock) < 1.0
+
+
+def test_a_box_glued_to_the_image_never_converges() -> None:
+    """A false positive that stays at one pixel while the UAV flies on (a lens smudge) is no rock:
+    parallax moves each target's cloud out of the box, so targets keep being rejected and deregistered."""
+    from pbrcli.geometry.se3 import make_transform
+
+    cfg = dataclasses.replace(PointsConfig(), m=500, depth_max=40.0)
+    T_b_c = make_transform((0.1, 0.0, -0.01), (-0.6830127, 0.6830127, -0.1830127, 0.1830127))
+    tracker = PointsTracker(cfg, np.random.default_rng(0))
+    noise = np.random.default_rng(2)
+    events: list[TargetEvent] = []
+    for k in range(300):
+        T_w_b = np.eye(4)
+        T_w_b[:3, 3] = [0.1 * k, 0.0, 15.0]
+        box = np.array([[300.0, 200.0, 340.0, 240.0]]) + noise.normal(0.0, 2.0, 4)
+        events += tracker.step(CameraView(0.1 * k, T_w_b @ T_b_c, CAM, 0.0), box, [1], True)
+    states = [e.data["to"] for e in events if e.kind == "target_state"]
+    assert states and set(states) == {"deregistered"}
+    assert all(t.state == TargetState.TRACKING for t in tracker.targets.values())
+    assert kinds(events).count("target_created") >= 10
