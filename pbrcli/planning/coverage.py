@@ -68,8 +68,10 @@ def seen_by_views(points: FloatArray, normals: FloatArray, views: FloatArray, de
     direction's dot product with the yaw's is at least ``cos(h)``.
     """
     seen = np.zeros(len(points), dtype=bool)
-    tan_lo = math.tan(depression - beta / 2.0 - ANGLE_TOL)
-    tan_hi = math.tan(depression + beta / 2.0 + ANGLE_TOL)
+    # Depressions beyond +-90 deg do not exist: clamp the band so the tangent test stays valid.
+    lim = math.pi / 2 - 1e-9
+    tan_lo = math.tan(max(depression - beta / 2.0 - ANGLE_TOL, -lim))
+    tan_hi = math.tan(min(depression + beta / 2.0 + ANGLE_TOL, lim))
     cos_h = math.cos(min(hfov / 2.0 + ANGLE_TOL, math.pi))
     for start in range(0, len(views), chunk):
         v = views[start:start + chunk]
