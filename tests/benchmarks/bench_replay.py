@@ -1,0 +1,82 @@
+"""Benchmark of ``pbrmap replay``: speed as a multiple of real time, and peak memory against log length.
+
+Writes two synthetic ROS 1 logs of the same flight (a UAV circling one rock,
+30 Hz poses, 10 Hz logged detections, CameraInfo at 1 Hz, /tf_static), a
+short one and one four times longer, and replays each in a fresh Python
+process (so that the peak resident memory, ``ru_maxrss``, is the replay's
+own), with and without the Rerun recording, side by side in one run.
+Imports are done before the clock starts. Prints the figures; asserts
+nothing about time. Run with ``make bench`` or
+``python tests/benchmarks/bench_replay.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+TESTS = Path(__file__).resolve().parents[1]
+SHORT_S = 120.0
+FACTOR = 4
+
+_CHILD = r"""
+import json, resource, sys, time, tracemalloc
+import pbrcli.pipeline.source, pbrcli.io.logs, pbrcli.io.messages, pbrcli.io.roles
+import pbrcli.perception.points, pbrcli.perception.sort, pbrcli.motion.supervisor, pbrcli.viz.rerun_recorder
+import rerun, rosbags.highlevel
+from pbrcli.config import Config
+from pbrcli.pipeline.source import replay_log
+log, run, record, trace = sys.argv[1], sys.argv[2], sys.argv[3] == "1", sys.argv[4] == "1"
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+if trace:
+    tracemalloc.start()
+t0 = time.perf_counter()
+r = replay_log([log], run, Config(), record=record)
+elapsed = time.perf_counter() - t0
+peak_py = tracemalloc.get_traced_memory()[1] if trace else 0
+print(json.dumps({"elapsed": elapsed, "duration": r.info["end"] - r.info["start"],
+                  "maxrss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, "base_kb": base,
+                  "py_peak_bytes": peak_py, "frames": r.info["summary"]["frames_used"],
+                  "targets": r.info["summary"]["targets_by_state"]}))
+"""
+
+
+def _replay(log: Path, run: Path, record: bool, trace: bool = False) -> dict[str, float]:
+    out = subprocess.run([sys.executable, "-c", _CHILD, str(log), str(run), "1" if record else "0",
+                          "1" if trace else "0"], capture_output=True, text=True, check=True, timeout=1800)
+    return dict(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+def _write_logs(folder: Path) -> list[Path]:
+    sys.path.insert(0, str(TESTS))
+    import replay_synth as rs
+
+    logs = []
+    for k, duration in enumerate((SHORT_S, SHORT_S * FACTOR)):
+        logs.append(rs.write_log(folder / f"flight{k}.bag", rs.Flight(duration=duration), "ros1"))
+    return logs
+
+
+def test_replay_speed_and_memory() -> None:
+    """Print replay speed (x real time) and peak memory for a short and a 4x longer log."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        logs = _write_logs(folder)
+        print(f"\nreplay benchmark (load average {os.getloadavg()[0]:.1f}; 2 cores shared)")
+        print(f"{'log':>8} {'record':>6} {'frames':>6} {'elapsed s':>9} {'x real time':>11} "
+              f"{'maxrss MB':>9} {'after imports MB':>16} {'python peak MB':>14}")
+        for log in logs:
+            for record in (False, True):
+                r = _replay(log, folder / "RUN", record)
+                traced = _replay(log, folder / "RUN", record, trace=True)
+                print(f"{r['duration']:>7.0f}s {('yes' if record else 'no'):>6} {r['frames']:>6} "
+                      f"{r['elapsed']:>9.2f} {r['duration'] / r['elapsed']:>11.0f} {r['maxrss_kb'] / 1024:>9.0f} "
+                      f"{r['base_kb'] / 1024:>16.0f} {traced['py_peak_bytes'] / 2**20:>14.1f}")
+
+
+if __name__ == "__main__":
+    test_replay_speed_and_memory()
