@@ -13,9 +13,11 @@ from scipy.stats import multivariate_normal
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.se3 import invert
 from pbrcli.perception.particles import (
+    box_coordinates,
     depth_range_from_ground,
     enlarge_box,
     generate_points,
+    mixture_weights,
     near_edge,
     observation_weights,
     project,
@@ -215,3 +217,20 @@ def test_systematic_resampling_counts_for_any_weights(weights: list[float], seed
     assert idx.shape == (len(w),) and np.all(np.diff(idx) >= 0)
     assert np.all(copies >= np.floor(expected - 1e-9)) and np.all(copies <= np.ceil(expected + 1e-9))
     assert np.all(copies[w == 0.0] == 0)
+
+
+def test_box_units_path_equals_the_pixel_path() -> None:
+    rng = np.random.default_rng(11)
+    T_w_c = look_at(np.array([1.0, -8.0, 12.0]), np.array([0.0, 3.0, 0.0]))
+    pts = rng.normal([0.0, 3.0, 0.0], 2.0, (800, 3))
+    pts[:50] = T_w_c[:3, 3] - 3.0 * T_w_c[:3, 2]  # some behind the camera
+    box = np.array([250.0, 180.0, 330.0, 290.0])
+    T_c_w = invert(T_w_c)
+    uv, front = project_T(T_c_w, CAM, pts.T)
+    d, front_d = box_coordinates(T_c_w, CAM, pts.T, box)
+    np.testing.assert_array_equal(front, front_d)
+    np.testing.assert_allclose(d[0][front], (uv[0][front] - 290.0) / 40.0, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(d[1][front], (uv[1][front] - 235.0) / 55.0, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(mixture_weights(d, front, box, 0.2, 0.8),
+                               observation_weights(uv, front, box, 0.2, 0.8), rtol=1e-9, atol=1e-20)
+    assert not front[:50].any()

@@ -190,10 +190,10 @@ def test_zero_weights_are_a_miss(monkeypatch: pytest.MonkeyPatch) -> None:
     T0 = circle_pose(0)
     tracker.step(CameraView(0.0, T0, CAM), box_of(T0, ROCK), [1], True)
 
-    def zeros(uv: np.ndarray, *args: Any) -> np.ndarray:
-        return np.zeros(uv.shape[1])
+    def zeros(d: np.ndarray, *args: Any) -> np.ndarray:
+        return np.zeros(d.shape[1])
 
-    monkeypatch.setattr(particles, "observation_weights", zeros)
+    monkeypatch.setattr(particles, "mixture_weights", zeros)
     before = tracker.targets[1].points.copy()
     for k in range(1, 3):
         T = circle_pose(k, step=0.17)  # 1.7 m apart: every view is a keyframe

@@ -143,6 +143,51 @@ def count_inside(T_c_w: FloatArray, camera: CameraModel, points: FloatArray, box
     return np.asarray(inside.sum(axis=1), dtype=np.int64)
 
 
+def box_coordinates(
+    T_c_w: FloatArray, camera: CameraModel, points_T: FloatArray, box: FloatArray,
+) -> tuple[FloatArray, BoolArray]:
+    """Projections of (3, m) world points in box units: (2, m) offsets from the box centre over the half-box; ``z > 0``.
+
+    ``d_u = (u - c_u) / (w/2)``, ``d_v = (v - c_v) / (h/2)`` with (u, v) the
+    pixel of the point (see :func:`project_T`), c the box centre, w and h its
+    width and height: the point projects inside the (closed) box exactly when
+    ``|d_u| <= 1`` and ``|d_v| <= 1``. The pixel scale and the box are folded
+    into one multiply-add, ``d = a (x/z, y/z) + b``.
+    """
+    pc = T_c_w[:3, :3] @ points_T
+    pc += T_c_w[:3, 3:4]
+    z = pc[2]
+    in_front = z > 1e-9
+    d = pc[:2]
+    d /= np.where(in_front, z, 1.0)
+    x0, y0, x1, y1 = (float(b) for b in box)
+    bw, bh = x1 - x0, y1 - y0
+    (fx, _, cx), (_, fy, cy), _ = np.asarray(camera.K, dtype=float).tolist()
+    d *= np.array([[2.0 * fx / bw], [2.0 * fy / bh]])
+    d += np.array([[(2.0 * cx - x0 - x1) / bw], [(2.0 * cy - y0 - y1) / bh]])
+    return d, in_front
+
+
+def mixture_weights(d: FloatArray, in_front: BoolArray, box: FloatArray, w1: float, w2: float) -> FloatArray:
+    """The observation model of :func:`observation_weights` from box units ``d`` (2, m) of :func:`box_coordinates`.
+
+    With ``S_x = diag((w/2)^2, (h/2)^2)``, ``N(p; c_x, S_x) = exp(-|d|^2 / 2)
+    / (2 pi (w/2) (h/2))`` and ``U_x = 1/(w h)`` where ``max(|d_u|, |d_v|) <=
+    1``. ``d`` is overwritten. Units: 1/px^2.
+    """
+    x0, y0, x1, y1 = (float(b) for b in box)
+    bw, bh = x1 - x0, y1 - y0
+    inside = np.maximum(np.abs(d[0]), np.abs(d[1])) <= 1.0
+    d *= d
+    q = d[0] + d[1]
+    q *= -0.5
+    f = np.exp(q, out=q)
+    f *= w1 / (0.5 * math.pi * bw * bh)  # 1 / (2 pi (w/2) (h/2))
+    f += inside * (w2 / (bw * bh))
+    f *= in_front
+    return f
+
+
 def observation_weights(uv: FloatArray, in_front: BoolArray, box: FloatArray, w1: float, w2: float) -> FloatArray:
     """Paper Algorithm 2 observation model ``f(p|x) = w1 N(p; c_x, S_x) + w2 U_x(p)`` at pixels (2, m) (rows u, v).
 
@@ -152,17 +197,9 @@ def observation_weights(uv: FloatArray, in_front: BoolArray, box: FloatArray, w1
     """
     x0, y0, x1, y1 = (float(b) for b in box)
     bw, bh = x1 - x0, y1 - y0
-    # pixels in units of the half-box from its centre: |d| <= 1 on both rows is exactly "inside the box"
     d = uv * np.array([[2.0 / bw], [2.0 / bh]])
     d -= np.array([[(x0 + x1) / bw], [(y0 + y1) / bh]])
-    inside = np.maximum(np.abs(d[0]), np.abs(d[1])) <= 1.0
-    d *= d
-    q = d[0] + d[1]
-    q *= -0.5
-    f = np.exp(q)
-    f *= w1 / (0.5 * math.pi * bw * bh)  # 1 / (2 pi (w/2) (h/2))
-    f += inside * (w2 / (bw * bh))
-    return np.asarray(np.where(in_front, f, 0.0))
+    return mixture_weights(d, in_front, box, w1, w2)
 
 
 def systematic_resample(weights: FloatArray, rng: np.random.Generator) -> NDArray[np.intp]:
@@ -171,20 +208,25 @@ def systematic_resample(weights: FloatArray, rng: np.random.Generator) -> NDArra
     One draw ``u0 ~ U(0, 1)``; sample j takes the point i whose cumulative
     weight interval ``[C_(i-1), C_i)`` holds ``(u0 + j) W / m`` (W the total
     weight). Counting the samples below each ``C_i``, ``N_i = ceil(m C_i / W -
-    u0)`` (a sample exactly on a boundary, probability zero, goes below), gives point i ``N_i - N_(i-1)`` copies: each point is taken floor
-    or ceil of ``m w_i / W`` times, zero-weight points never. O(m), no search.
+    u0)`` (a sample exactly on a boundary, probability zero, goes below),
+    gives point i ``N_i - N_(i-1)`` copies: each point is taken floor or ceil
+    of ``m w_i / W`` times, zero-weight points never. O(m), no search.
     Raises ValueError when W is not positive and finite.
     """
     m = weights.shape[0]
     cum = np.cumsum(weights)
-    # ceil(x) as floor(x + 1) by truncation (x > -1): differs only where x is an exact integer
     if not 0.0 < cum[-1] < math.inf:
         raise ValueError("systematic resampling needs a positive, finite total weight")
     cum /= cum[-1]  # first, so that a tiny total weight cannot overflow m / W
     cum *= m
-    below = (cum + (1.0 - rng.random())).astype(np.intp)
+    # ceil(x) as floor(x + 1) by truncation (x > -1): differs only where x is an exact integer
+    cum += 1.0 - rng.random()
+    below = cum.astype(np.intp)
     np.minimum(below, m, out=below)
-    return np.repeat(np.arange(m), np.diff(below, prepend=0))
+    copies = np.empty_like(below)
+    copies[0] = below[0]
+    np.subtract(below[1:], below[:-1], out=copies[1:])
+    return np.repeat(np.arange(m), copies)
 
 
 def update_points(
@@ -194,18 +236,19 @@ def update_points(
     """Paper Algorithm 2: one particle-filter update of (m, 3) world points with one box; None if all weights are 0.
 
     ``q_i = p_i + e_i``, ``e_i ~ N(0, noise_std^2 I)`` (m); the NOISY points
-    are projected and weighed by :func:`observation_weights` (the authors'
-    code weighs the pre-noise projections, a slip method.md corrects), then
-    resampled by :func:`systematic_resample`. Works on the (3, m) transpose,
-    so a Fortran-ordered (m, 3) input (as :func:`generate_points` and this
-    function return) is the fast case.
+    are projected and weighed by the observation model (:func:`observation_weights`,
+    here through :func:`box_coordinates` and :func:`mixture_weights`; the
+    authors' code weighs the pre-noise projections, a slip method.md
+    corrects), then resampled by :func:`systematic_resample`. Works on the
+    (3, m) transpose, so a Fortran-ordered (m, 3) input (as
+    :func:`generate_points` and this function return) is the fast case.
     """
     noisy = rng.standard_normal((3, points.shape[0]))
     noisy *= noise_std
     noisy += points.T
-    uv, in_front = project_T(T_c_w, camera, noisy)
-    weights = observation_weights(uv, in_front, box, w1, w2)
+    d, in_front = box_coordinates(T_c_w, camera, noisy, box)
+    weights = mixture_weights(d, in_front, box, w1, w2)
     total = float(weights.sum())
-    if not total > 0.0 or not math.isfinite(total):
+    if not 0.0 < total < math.inf:
         return None
     return np.asarray(noisy.take(systematic_resample(weights, rng), axis=1).T)

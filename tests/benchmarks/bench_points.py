@@ -21,9 +21,9 @@ from pbrcli.config import PointsConfig
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.se3 import invert
 from pbrcli.perception.particles import (
+    box_coordinates,
     generate_points,
-    observation_weights,
-    project_T,
+    mixture_weights,
     systematic_resample,
     update_points,
 )
@@ -72,15 +72,16 @@ def test_target_update_m2000() -> None:
         target.kld = gaussian_kld(target.centre, target.covariance, old_c, old_s)
 
     noisy = rng.standard_normal((3, M)) * cfg.noise_std + points.T
-    uv, front = project_T(T_c_w, CAM, noisy)
-    w = observation_weights(uv, front, box, cfg.w1, cfg.w2)
+    d, front = box_coordinates(T_c_w, CAM, noisy, box)
+    w = mixture_weights(d.copy(), front, box, cfg.w1, cfg.w2)
     rows = [
         ("one target update, m = 2000 (Alg. 2 + h + KLD)", _times(full_update)),
         ("  Algorithm 2 alone (update_points)",
          _times(lambda: update_points(points, T_c_w, CAM, box, cfg.noise_std, cfg.w1, cfg.w2, rng))),
         ("  noise draw alone: 3 m standard normals", _times(lambda: rng.standard_normal((3, M)))),
-        ("  projection", _times(lambda: project_T(T_c_w, CAM, noisy))),
-        ("  weights f = w1 N + w2 U", _times(lambda: observation_weights(uv, front, box, cfg.w1, cfg.w2))),
+        ("  projection to box units", _times(lambda: box_coordinates(T_c_w, CAM, noisy, box))),
+        ("  weights f = w1 N + w2 U", _times(lambda: mixture_weights(d.copy(), front, box, cfg.w1, cfg.w2))),
+        ("    (the copy of d the line above includes)", _times(lambda: d.copy())),
         ("  systematic resampling", _times(lambda: systematic_resample(w, rng))),
         ("  statistics (mean, cov, h)", _times(lambda: target.set_points(target.points))),
     ]
