@@ -142,3 +142,21 @@ def test_view_without_a_display_says_how_to_open(good_log: Path, tmp_path: Path,
     assert cli("view", str(tmp_path / "nothing")) == 1
     info = json.loads((run / "run.json").read_text())
     assert info["seed"] == 0
+
+
+def test_view_with_a_display_starts_the_viewer_on_the_recording(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    import pbrcli.cli.view as view
+
+    run = tmp_path / "RUN"
+    run.mkdir()
+    (run / "recording.rrd").write_bytes(b"x")
+    fake = tmp_path / "rerun"
+    seen = tmp_path / "argv.txt"
+    fake.write_text(f"#!/bin/sh\necho \"$@\" > {seen}\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("DISPLAY", ":99")
+    monkeypatch.setattr(view, "rerun_executable", lambda: str(fake))
+    assert cli("view", str(run)) == 0
+    assert seen.read_text().strip() == str(run / "recording.rrd")
+    assert "opening" in capsys.readouterr().out
