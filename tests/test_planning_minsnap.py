@@ -79,3 +79,24 @@ def test_degenerate_keypoints_refused() -> None:
         min_snap_trajectory(np.zeros((3, 4)), 1.0, 1.0)
     with pytest.raises(PlanError):
         min_snap_trajectory(np.array([[0, 0, 0, 0], [1, 0, 0, 0]]), 1.0, 1.0, degree=7)
+
+
+def test_concatenated_approach_stops_at_the_circle_and_stays_smooth() -> None:
+    from pbrcli.config import MotionConfig
+    from pbrcli.planning.plans import plan_estimation
+
+    plan = plan_estimation([0.0, 0.0, 1.0], [10.0, 0.0, 15.0], MotionConfig())
+    tr = plan.trajectory
+    # The approach ends at the circle's first key point (14 m east of the axis) at rest.
+    j = int(np.argmin(np.abs(np.linalg.norm(tr.derivative(tr.breaks)[:, :3] - [14.0, 0.0, 15.0], axis=1))))
+    assert 0 < j < len(tr.breaks) - 1
+    for r in range(1, 5):
+        assert np.abs(tr.derivative([tr.breaks[j]], r)).max() < 1e-9
+        eps = 1e-9 * tr.duration
+        left = tr.derivative(tr.breaks[1:-1] - eps, r)
+        right = tr.derivative(tr.breaks[1:-1] + eps, r)
+        assert np.abs(left - right).max() < 1e-5
+    t = np.linspace(0, tr.duration, 20000)
+    _, v, a, _ = tr.sample(t)
+    assert np.linalg.norm(v, axis=1).max() <= 1.0 + 1e-6 and np.linalg.norm(a, axis=1).max() <= 1.0 + 1e-6
+    assert np.allclose(tr.derivative(tr.breaks)[:, :3], tr.keypoints[:, :3], atol=1e-6)

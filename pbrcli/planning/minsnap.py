@@ -291,9 +291,10 @@ def min_snap_trajectory(keypoints: ArrayLike, v_max: float, a_max: float, degree
     ``refine`` rounds of time balancing come before the uniform scaling:
     each piece's duration is multiplied by ``sqrt(rho_i / median(rho))``
     (clipped to [0.7, 1.4]), ``rho_i`` how hard the piece pushes its hardest
-    limit, and the snap problem solved again; the allocation with the
-    shortest flight once scaled is kept. This evens the speed along the path (the start and
-    end pieces, which must accelerate from rest, get more time), so that the
+    limit, and the snap problem solved again (stopping early once a round
+    gains less than 0.5 %); the allocation with the shortest flight once
+    scaled is kept. This evens the speed along the path (the start and end
+    pieces, which must accelerate from rest, get more time), so that the
     uniform scaling leaves a shorter flight: 153 s -> 98 s for a 13.5 m
     estimation circle at 1 m/s.
     """
@@ -305,16 +306,19 @@ def min_snap_trajectory(keypoints: ArrayLike, v_max: float, a_max: float, degree
     kp = _clean_keypoints(keypoints)
     T = allocate_times(kp, v_max, a_max, yaw_rate_max)
     best: tuple[float, FloatArray, FloatArray] | None = None
-    for it in range(refine + 1):
+    # One piece has nothing to balance against.
+    rounds = refine if len(T) > 1 else 0
+    for it in range(rounds + 1):
         coeffs = _solve_coefficients(kp, T, degree)
         ratio = _piece_ratios(Trajectory(np.concatenate([[0.0], np.cumsum(T)]), coeffs, kp, v_max, a_max,
                                          yaw_rate_max))
         # The flight time once uniformly scaled to the limits: keep the shortest allocation seen.
         flight = float(np.sum(T) * np.max(ratio))
+        gain = 1.0 if best is None else 1.0 - flight / best[0]
         if best is None or flight < best[0]:
             best = (flight, T, coeffs)
         ok = ratio > 0
-        if it == refine or not np.any(ok):
+        if it == rounds or not np.any(ok) or gain < 0.005:
             break
         # Pieces that push a limit harder than the others get more time, the others less (damped).
         factor = np.clip(np.sqrt(np.where(ok, ratio, 1.0) / np.median(ratio[ok])), 0.7, 1.4)
@@ -335,3 +339,33 @@ def min_snap_trajectory(keypoints: ArrayLike, v_max: float, a_max: float, degree
         traj = Trajectory(np.concatenate([[0.0], np.cumsum(T * scale)]), coeffs, kp, v_max, a_max, yaw_rate_max)
     v, a, w = traj.peaks(CHECK_SAMPLES)
     return Trajectory(traj.breaks, coeffs, kp, v_max, a_max, yaw_rate_max, v, a, w)
+
+
+def concatenate(trajectories: list[Trajectory]) -> Trajectory:
+    """Fly rest-to-rest trajectories one after the other, as one :class:`Trajectory`.
+
+    Each piece ends at rest (derivatives 1 to 4 zero) and the next starts at
+    rest at the same point, so the joined trajectory is still continuous up
+    to snap. Yaw of a later trajectory is shifted by whole turns to start
+    where the previous one ended. Limits and peaks are the strictest / largest.
+    """
+    if not trajectories:
+        raise PlanError("nothing to concatenate")
+    breaks = [trajectories[0].breaks]
+    coeffs = [trajectories[0].coeffs]
+    kps = [trajectories[0].keypoints]
+    for tr in trajectories[1:]:
+        c = tr.coeffs.copy()
+        shift = 2 * math.pi * round((kps[-1][-1, 3] - tr.keypoints[0, 3]) / (2 * math.pi))
+        c[:, 0, 3] += shift  # the constant term carries the yaw offset
+        breaks.append(tr.breaks[1:] + breaks[-1][-1])
+        coeffs.append(c)
+        k = tr.keypoints.copy()
+        k[:, 3] += shift
+        kps.append(k[1:])
+    first = trajectories[0]
+    return Trajectory(np.concatenate(breaks), np.concatenate(coeffs), np.concatenate(kps),
+                      min(t.v_max for t in trajectories), min(t.a_max for t in trajectories),
+                      min(t.yaw_rate_max for t in trajectories), max(t.max_speed for t in trajectories),
+                      max(t.max_acceleration for t in trajectories), max(t.max_yaw_rate for t in trajectories)
+                      ) if len(trajectories) > 1 else first

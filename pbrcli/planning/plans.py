@@ -4,8 +4,9 @@ These are the three paths of the method, ready to fly or to compare with a
 log: the search lawn-mower (:func:`plan_survey`), the b-cylinder estimation
 circle (:func:`plan_estimation`) and the mapping circles
 (:func:`plan_mapping`). Estimation and mapping plans start at the UAV's
-position (a straight approach to the first key point, which lies on the UAV's
-azimuth from the target's axis, so the approach never crosses the target).
+position: a straight approach to the first key point, which lies on the UAV's
+azimuth from the target's axis (so the approach never crosses the target),
+where the UAV stops before it flies the circles.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from pbrcli.planning.errors import PlanError
 from pbrcli.planning.estimation import estimation_circle, yaw_towards
 from pbrcli.planning.lawnmower import check_polygon, footprint_spacing, lawnmower, lawnmower_yaw
 from pbrcli.planning.mapping import mapping_circles
-from pbrcli.planning.minsnap import Trajectory, min_snap_trajectory
+from pbrcli.planning.minsnap import Trajectory, concatenate, min_snap_trajectory
 
 FloatArray = NDArray[np.float64]
 
@@ -84,6 +85,18 @@ def _join(start: FloatArray, path: FloatArray) -> FloatArray:
     return np.vstack([start[None, :], path])
 
 
+def approach_then(keypoints: FloatArray, cfg: MotionConfig) -> Trajectory:
+    """The trajectory of ``[start, path...]``: a straight approach that stops at the path's first key point.
+
+    The approach meets the orbit at a right angle; stopping there (both
+    pieces rest-to-rest, joined continuous to snap) is shorter and gentler
+    than one snap-optimal curve forced through the corner.
+    """
+    if np.linalg.norm(keypoints[1, :3] - keypoints[0, :3]) < 1e-3 and abs(keypoints[1, 3] - keypoints[0, 3]) < 1e-3:
+        return _traj(keypoints[1:], cfg)
+    return concatenate([_traj(keypoints[:2], cfg), _traj(keypoints[1:], cfg)])
+
+
 def plan_estimation(centre: ArrayLike, uav_position: ArrayLike, cfg: MotionConfig, target_id: int | None = None,
                     uav_yaw: float | None = None, t_start: float = 0.0) -> Plan:
     """The estimation plan: from the UAV to the circle of radius ``(z_uav - C_e.z)/tan(gamma_0)``, then round it.
@@ -96,7 +109,7 @@ def plan_estimation(centre: ArrayLike, uav_position: ArrayLike, cfg: MotionConfi
     circle = estimation_circle(c, uav_position, math.radians(cfg.gamma0_deg), cfg.estimation_keypoints,
                                cfg.estimation_turns)
     kp = _join(_start(uav_position, c[:2], uav_yaw), circle)
-    return Plan("estimation", kp, _traj(kp, cfg), target_id=target_id, centre=c, t_start=t_start)
+    return Plan("estimation", kp, approach_then(kp, cfg), target_id=target_id, centre=c, t_start=t_start)
 
 
 def plan_mapping(cyl: BCylinder, uav_position: ArrayLike, cfg: MotionConfig, hfov: float, vfov: float | None = None,
@@ -119,7 +132,7 @@ def plan_mapping(cyl: BCylinder, uav_position: ArrayLike, cfg: MotionConfig, hfo
                          last[0, 2], az_end + math.pi]])
     path = np.vstack([*circles, closing])
     kp = _join(_start(p, cyl.axis_xy, uav_yaw), path)
-    traj = _traj(kp, cfg)
+    traj = approach_then(kp, cfg)
     t = np.append(np.arange(0.0, traj.duration, VIEW_INTERVAL), traj.duration)
     pos, _, _, yaw = traj.sample(t)
     cov = coverage(cyl, np.column_stack([pos, yaw]), math.radians(cfg.mapping_depression_deg),
