@@ -13,6 +13,7 @@ import importlib.util
 from pathlib import Path
 from types import ModuleType
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -87,3 +88,29 @@ def test_exact_rows_with_the_originals_id_counter(mot15: Path, tmp_path: Path, r
         exact += r["exact"]
         total += r["ref_rows"]
     assert exact / total > 0.95
+
+
+@pytest.mark.parametrize(("ref_set", "solver_calls"), [("ref_default", 2376), ("ref_a3h2", 2913)])
+def test_solver_would_be_called_as_often_as_in_the_original(
+        mot15: Path, monkeypatch: pytest.MonkeyPatch, ref_set: str, solver_calls: int) -> None:
+    """The README counts the original's solver calls: frames whose thresholded IoU
+    matrix is not one-to-one, including those with no pair above the threshold
+    (which we skip without solving). The same frames must reach that point here."""
+    import pbrcli.perception.sort as sort_module
+
+    original = sort_module.associate
+    counts = {"not_one_to_one": 0}
+
+    def counting(iou: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+        above = iou > threshold
+        if not (above.sum(axis=1).max() == 1 and above.sum(axis=0).max() == 1):
+            counts["not_one_to_one"] += 1
+        return original(iou, threshold)
+
+    monkeypatch.setattr(sort_module, "associate", counting)
+    max_age, min_hits = SETS[ref_set]
+    for det in sorted((mot15 / "det").glob("*.txt")):
+        tracker = SortTracker(max_age, min_hits, 0.3, report_startup_frames=True)
+        for _, boxes, scores in read_detections(det).by_frame():
+            tracker.step(boxes, scores)
+    assert counts["not_one_to_one"] == solver_calls
