@@ -222,6 +222,10 @@ class SortTracker:
         ----------
         boxes : (N, 4) float64
             Detections ``xmin, ymin, xmax, ymax`` in pixels (N may be 0).
+            They should be finite with ``xmax > xmin`` and ``ymax > ymin``;
+            the caller screens them (the pipeline counts bad boxes). Others
+            never raise but give meaningless tracks (a NaN one is removed at
+            the next predict).
         scores : (N,) float64, optional
             Detection scores; carried to the output, not used to associate.
 
