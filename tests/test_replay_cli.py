@@ -160,3 +160,12 @@ def test_view_with_a_display_starts_the_viewer_on_the_recording(tmp_path: Path, 
     assert cli("view", str(run)) == 0
     assert seen.read_text().strip() == str(run / "recording.rrd")
     assert "opening" in capsys.readouterr().out
+
+
+def test_same_log_config_and_seed_give_byte_identical_runs(good_log: Path, tmp_path: Path) -> None:
+    for name in ("a", "b"):
+        assert cli("replay", str(good_log), "-o", str(tmp_path / name), "-q", "--no-recording",
+                   "--set", "points.m=500", "--seed", "3") == 0
+    for f in ("targets.json", "events.jsonl", "run.json", "poses.npy", "config.toml"):
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+    assert load_run(tmp_path / "a").info["seed"] == 3
