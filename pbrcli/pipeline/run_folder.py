@@ -142,8 +142,9 @@ def prepare_run_folder(folder: str | Path) -> Path:
     """Make ``folder`` ready for a new replay and return it.
 
     It may not exist, be empty, or hold an earlier RUN (it has ``run.json``):
-    then the earlier run's ``points/`` and ``plans/`` are removed so that no
-    stale target survives. Any other non-empty folder is refused.
+    then the earlier run's ``points/``, ``plans/``, ``reconstructions/`` and
+    ``report/`` are removed, since a new replay renumbers the targets and no
+    stale result may survive. Any other non-empty folder is refused.
     """
     path = Path(folder)
     if path.exists() and not path.is_dir():
@@ -151,7 +152,7 @@ def prepare_run_folder(folder: str | Path) -> Path:
     if path.is_dir() and any(path.iterdir()):
         if not (path / "run.json").is_file():
             raise OutputError("folder is not empty and is not a RUN folder (no run.json); choose another -o", path)
-        for sub in ("points", "plans"):
+        for sub in ("points", "plans", "reconstructions", "report"):
             with contextlib.suppress(FileNotFoundError):
                 shutil.rmtree(path / sub)
         (path / "run.json").unlink()  # an interrupted replay must not look complete

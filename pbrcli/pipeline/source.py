@@ -119,6 +119,24 @@ def _gps_origin(reader: Any, topic: str | None) -> dict[str, float] | None:
     return None
 
 
+def _detection_rate(reader: Any, topic: str) -> float:
+    """The detector's rate (Hz): 1 / the median interval of the first detection messages' log times.
+
+    The topic's mean rate over the whole log would underestimate a detector
+    that ran only part of the flight; no message is decoded for this.
+    """
+    times = []
+    for n, msg in enumerate(reader.messages([topic])):
+        if n >= PREPASS_LIMIT:
+            break
+        times.append(msg.log_time)
+    dt = np.diff(np.asarray(times))
+    dt = dt[dt > 0]
+    if len(dt):
+        return float(1.0 / np.median(dt))
+    return float(reader.topics[topic].rate_hz)
+
+
 def _roles_dict(roles: TopicRoles) -> dict[str, str | None]:
     return {k: getattr(roles, k) for k in ("pose", "camera_info", "color", "depth", "detections", "gps", "tf_static")}
 
@@ -159,7 +177,7 @@ def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
         cam_frame = camera.frame_id
         T_b_c, T_source, T_note = _extrinsic(reader, roles.tf_static, cam_frame, cfg)
         gps = _gps_origin(reader, roles.gps)
-        det_rate = float(reader.topics[roles.detections].rate_hz)
+        det_rate = _detection_rate(reader, roles.detections)
         run_id = log_digest(reader.paths)
 
         with RunWriter(run_dir) as writer:
