@@ -20,17 +20,15 @@ from pbrcli.analysis.fragility import (
     FragilityAnalyzer,
     FragilityResult,
 )
+from pbrcli.analysis.segmentation import Segmenter
 from pbrcli.analysis.tipping import G
 
 SHAPES = {
-    # name: (vertices, alpha tolerance in degrees, reason for the tolerance)
+    # name: (vertices, alpha tolerance in degrees)
     "box": (box(0.5, 0.5, 1.5), 0.5),
     "cylinder": (cylinder(0.3, 1.0), 0.5),
-    # A smooth outline sampled by a finite band: the hull's shortest apothem
-    # and the band's height bias alpha low by ~0.7 deg at this density.
-    "cone": (cone(0.4, 1.2), 1.0),
-    # A face leaning out over the contact: the band's top sits further out.
-    "tilted_box": (tilted_box(0.6, 0.4, 1.2, 15.0, 0.1), 1.0),
+    "cone": (cone(0.4, 1.2), 0.5),
+    "tilted_box": (tilted_box(0.6, 0.4, 1.2, 15.0, 0.1), 0.5),
 }
 
 
@@ -132,3 +130,25 @@ def test_rock_on_a_pedestal_is_cut_at_the_neck() -> None:
     assert r.on_pedestal
     assert r.contact_z is not None and 0.6 < r.contact_z < 0.72
     assert r.centre_of_mass is not None and r.centre_of_mass[2] > 0.9
+
+
+def test_extrapolation_removes_the_lean_bias() -> None:
+    # Without moving the contact band down the flanks, a flank leaning out
+    # puts the contact too far out; the cone's flank leans in.
+    vertices = cone(0.4, 1.2)
+    cloud = sample_cloud(vertices, np.random.default_rng(1))
+    exact = np.degrees(exact_alpha(vertices))
+    plain = FragilityAnalyzer(surface="convex_hull")
+    plain._segmenter = lambda tol: Segmenter(tol, 1.0, 0.6, 200, extrapolate=False)  # type: ignore[method-assign]
+    raw = plain.step(cloud, np.random.default_rng(0))
+    fixed = FragilityAnalyzer(surface="convex_hull").step(cloud, np.random.default_rng(0))
+    assert raw.alpha_deg is not None and fixed.alpha_deg is not None
+    assert abs(fixed.alpha_deg - exact) < 0.5 < abs(raw.alpha_deg - exact)
+
+
+def test_closed_check_accepts_balanced_and_refuses_open_meshes() -> None:
+    from pbrcli.analysis.solid import _closed, convex_hull_mesh
+
+    _, tris = convex_hull_mesh(box(1.0, 1.0, 1.0))
+    assert _closed(tris)
+    assert not _closed(tris[1:])  # one face missing: a hole

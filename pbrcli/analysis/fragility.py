@@ -112,6 +112,13 @@ def _labels(seg: Segmentation, n: int) -> NDArray[np.int8]:
     return lab
 
 
+def _contact_xy(seg: Segmentation, pts: FloatArray) -> FloatArray:
+    if seg.contact_xy is not None:
+        return seg.contact_xy
+    assert seg.contact_mask is not None
+    return np.asarray(pts[seg.contact_mask, :2])
+
+
 def _contact_plane_z(seg: Segmentation, xy: FloatArray) -> float:
     if seg.on_pedestal or seg.ground is None:
         return float(seg.contact_z)
@@ -148,7 +155,7 @@ class FragilityAnalyzer:
         z0 = _contact_plane_z(seg, com[:2])
         if com[2] <= z0:
             return None
-        return min_tipping_angle(pts[seg.contact_mask, :2], com, z0).alpha
+        return min_tipping_angle(_contact_xy(seg, pts), com, z0).alpha
 
     def step(self, points: FloatArray, rng: np.random.Generator,
              axis_xy: FloatArray | None = None) -> FragilityResult:
@@ -164,8 +171,8 @@ class FragilityAnalyzer:
             ground_slope_deg=None if seg.ground is None else seg.ground.slope_deg)
         if seg.status != "ok" or seg.rock_mask is None or seg.contact_mask is None:
             return base
-        rock, contact = pts[seg.rock_mask], pts[seg.contact_mask]
-        outline = contact_outline(contact[:, :2])
+        rock, contact_xy = pts[seg.rock_mask], _contact_xy(seg, pts)
+        outline = contact_outline(contact_xy)
         z_floor = _contact_plane_z(seg, outline.mean(axis=0))
         try:
             solid: Solid = self.builder.step(close_underside(rock, outline, z_floor, seg.spacing), seg.spacing)
@@ -175,14 +182,14 @@ class FragilityAnalyzer:
         z0 = _contact_plane_z(seg, com[:2])
         if com[2] <= z0:
             return replace(base, status="no_volume", reason="the centre of mass is not above the contact")
-        tip = min_tipping_angle(contact[:, :2], com, z0)
+        tip = min_tipping_angle(contact_xy, com, z0)
         theta, alpha_theta = alpha_by_direction(tip, com, z0, self.n_directions)
         x, y = outline[:, 0], outline[:, 1]
         area = 0.5 * float(np.abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
         height, w_max, w_min = (float(e) for e in solid.extents)
         return replace(
             base,
-            n_rock_points=int(seg.rock_mask.sum()), n_contact_points=len(contact),
+            n_rock_points=int(seg.rock_mask.sum()), n_contact_points=len(contact_xy),
             contact_z=z0, contact_outline=outline, contact_area=area,
             surface_method=solid.method, surface_note=solid.note,
             volume=solid.volume, mass=solid.volume * self.density, centre_of_mass=com,

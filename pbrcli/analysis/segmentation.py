@@ -94,6 +94,7 @@ class Segmentation:
     contact_mask: BoolArray | None = None
     contact_z: float = float("nan")
     on_pedestal: bool = False
+    contact_xy: FloatArray | None = None
 
 
 def point_spacing(points: FloatArray, sample: int = 3000) -> float:
@@ -213,11 +214,15 @@ class Segmenter:
         ground band; higher means the base was not seen.
     link_factor : float
         Points closer than ``link_factor * spacing`` belong to one body.
+    extrapolate : bool
+        Move the contact points down the rock's flanks to the contact plane
+        (:func:`extrapolate_contact`) instead of taking them where they are.
     """
 
     def __init__(self, contact_tolerance: float = 0.03, ground_radius: float = 1.0,
                  neck_ratio: float = 0.6, min_points: int = 200, max_base_gap: float = 0.10,
-                 link_factor: float = 3.0) -> None:
+                 link_factor: float = 3.0, extrapolate: bool = True) -> None:
+        self.extrapolate = extrapolate
         self.tol = contact_tolerance
         self.ground_radius = ground_radius
         self.neck_ratio = neck_ratio
@@ -293,8 +298,43 @@ class Segmenter:
             return Segmentation("no_base", f"{n_contact} contact points within {self.tol} m: no contact area",
                                 axis, spacing, ground, ground_mask, rock_mask, pedestal_mask, contact_mask,
                                 contact_z, neck is not None)
+        contact_xy = pts[contact_mask, :2]
+        if self.extrapolate:
+            fit = rock_mask & (base <= max(self.tol, low + half) + 3.0 * self.tol)
+            contact_xy = extrapolate_contact(pts[fit, :2], base[fit], contact_xy, base[contact_mask])
         return Segmentation("ok", "", axis, spacing, ground, ground_mask, rock_mask, pedestal_mask,
-                            contact_mask, contact_z, neck is not None)
+                            contact_mask, contact_z, neck is not None, contact_xy)
+
+
+def extrapolate_contact(flank_xy: FloatArray, flank_h: FloatArray, contact_xy: FloatArray,
+                        contact_h: FloatArray, sectors: int = 24, max_slope: float = 2.0) -> FloatArray:
+    """Contact points moved along the rock's flank down to the contact plane (h = 0).
+
+    The band of contact points lies a little above the plane, and a flank
+    that leans out (or in) puts them farther out (or in) than the true
+    contact line. Around the centroid ``c`` of the contact points, in each of
+    ``sectors`` equal angular sectors, the radial distance of the flank
+    points is fitted by least squares as ``r(h) = r0 + k h`` (``k`` clipped to
+    ``+-max_slope``; 0 where a sector has fewer than 8 points or no spread in
+    ``h``); each contact point at ``(xy, h)`` then moves radially by
+    ``-k h``. Heights in metres above the contact plane.
+    """
+    c = contact_xy.mean(axis=0)
+    d = flank_xy - c
+    r = np.linalg.norm(d, axis=1)
+    s = (np.floor((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int)) % sectors
+    n = np.bincount(s, minlength=sectors).astype(float)
+    sh, sr = np.bincount(s, flank_h, sectors), np.bincount(s, r, sectors)
+    shh, shr = np.bincount(s, flank_h * flank_h, sectors), np.bincount(s, flank_h * r, sectors)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        var = shh / n - (sh / n) ** 2
+        k = (shr / n - (sh / n) * (sr / n)) / var
+    k = np.where((n >= 8) & (var > 1e-8), np.clip(np.nan_to_num(k), -max_slope, max_slope), 0.0)
+    dc = contact_xy - c
+    rc = np.linalg.norm(dc, axis=1)
+    sc = (np.floor((np.arctan2(dc[:, 1], dc[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int)) % sectors
+    unit = dc / np.maximum(rc, 1e-12)[:, None]
+    return np.asarray(contact_xy - (k[sc] * contact_h)[:, None] * unit)
 
 
 def _collinear(xy: FloatArray) -> bool:

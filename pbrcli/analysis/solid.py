@@ -106,12 +106,19 @@ def poisson_mesh(points: FloatArray, spacing: float, depth: int = 7) -> tuple[Fl
 
 
 def _closed(triangles: IntArray) -> bool:
-    """Every edge shared by exactly two faces (a closed 2-manifold without border)."""
+    """Whether the faces bound a volume: every directed edge a->b is matched by as many b->a.
+
+    That is what the divergence theorem needs; Poisson surfaces sometimes
+    have a few edges shared by four faces, which are still balanced.
+    """
     if len(triangles) == 0:
         return False
-    e = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
-    _, counts = np.unique(e, axis=0, return_counts=True)
-    return bool(np.all(counts == 2))
+    e = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    forward = e[:, 0] < e[:, 1]
+    key = np.sort(e, axis=1)
+    edges, inverse = np.unique(key, axis=0, return_inverse=True)
+    balance = np.bincount(inverse.ravel(), np.where(forward, 1.0, -1.0), len(edges))
+    return bool(np.all(balance == 0))
 
 
 def principal_axes(vertices: FloatArray, triangles: IntArray) -> tuple[FloatArray, FloatArray]:
