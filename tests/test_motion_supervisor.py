@@ -157,3 +157,15 @@ def test_follow_report_fractions() -> None:
     tr = sup_plan.trajectory
     assert follow_report(tr, tr.sample(np.linspace(0, tr.duration, 3000))[0]) == pytest.approx(1.0)
     assert math.isclose(follow_report(tr, np.zeros((1, 3))), 0.0, abs_tol=0.02)
+
+
+def test_estimation_without_a_plan_ends_by_the_nominal_budget() -> None:
+    cfg = MotionConfig()
+    sup = MotionSupervisor(cfg)
+    low_uav = np.array([0.0, 0.0, 0.5])  # below the target's centre: no estimation circle possible
+    d = sup.step(0.0, {1: "converging"}, low_uav, CENTRES)
+    assert trans(d) == [(S, E, 1)] and d[0].plan is None and "no estimation plan" in d[0].reason
+    nominal = 2 * math.pi * cfg.search_altitude / math.tan(math.radians(cfg.gamma0_deg)) / cfg.v_max
+    assert sup.step(cfg.replay_time_budget * nominal - 0.1, {}, low_uav, CENTRES) == []
+    d = sup.step(cfg.replay_time_budget * nominal, {}, low_uav, CENTRES)
+    assert trans(d) == [(E, S, 1)] and d[0].drop_target

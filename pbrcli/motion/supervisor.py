@@ -31,7 +31,8 @@ supervisor decides from the UAV's logged positions passed to :meth:`step`:
 - estimation has ended once the UAV has swept ``estimation_turns * 360``
   degrees around the target's vertical axis (the signed azimuth change,
   accumulated from the phase start), or after ``replay_time_budget`` times
-  the planned estimation duration;
+  the planned estimation duration (without a plan: of the nominal circle at
+  the search altitude);
 - mapping has ended once ``replay_follow_end`` of the planned mapping path
   has been flown within ``follow_tolerance`` (or after the time budget); a
   target without a b-cylinder has no mapping plan and its mapping ends after
@@ -256,10 +257,21 @@ class MotionSupervisor:
         if self.end_detection == "logged":
             ph = self._phase
             swept = abs(ph.sweep) >= 2 * math.pi * self.cfg.estimation_turns - SWEEP_TOL
-            late = ph.plan is not None and t - ph.t0 >= self.cfg.replay_time_budget * ph.plan.duration
+            late = t - ph.t0 >= self.cfg.replay_time_budget * self._estimation_duration(ph)
             if swept or late:
                 return [self._end_estimation_unverified(t, "time budget" if late and not swept else "")]
         return []
+
+    def _estimation_duration(self, ph: _Phase) -> float:
+        """Planned estimation duration (s); without a plan, the nominal circle at the search altitude.
+
+        Nominal: ``turns`` turns of radius ``search_altitude / tan(gamma_0)``
+        at ``v_max`` (94 s at the defaults).
+        """
+        if ph.plan is not None:
+            return ph.plan.duration
+        radius = self.cfg.search_altitude / math.tan(math.radians(self.cfg.gamma0_deg))
+        return 2 * math.pi * radius * self.cfg.estimation_turns / self.cfg.v_max
 
     def _end_estimation_unverified(self, t: float, why: str = "") -> MotionDecision:
         tid = self.current_target
