@@ -83,12 +83,14 @@ def test_hovering_uav_ends_estimation_by_time_budget() -> None:
     assert trans(d) == [(E, S, 1)] and d[0].drop_target and "time budget" in d[0].reason
 
 
-def test_mapping_ends_when_the_plan_was_flown() -> None:
+@pytest.mark.parametrize("cyl", [CYL, BCylinder((20.0, 0.0), 0.0, 6.0, 1.0)])
+def test_mapping_ends_when_the_plan_was_flown(cyl: BCylinder) -> None:
     sup = MotionSupervisor(MotionConfig())
     sup.step(0.0, {1: "converging"}, UAV, CENTRES)
-    d = sup.step(1.0, {1: "converged"}, UAV, CENTRES, {1: CYL})
+    d = sup.step(1.0, {1: "converged"}, UAV, CENTRES, {1: cyl})
     plan = d[0].plan
     assert plan is not None
+    assert plan.n_circles == (1 if cyl is CYL else 3)
     ts = np.arange(0.0, plan.duration + 0.01, 0.5)
     pos = plan.trajectory.sample(ts)[0]
     ends = []
@@ -98,8 +100,10 @@ def test_mapping_ends_when_the_plan_was_flown() -> None:
     assert len(ends) == 1
     t_end, dec = ends[0]
     assert (dec.from_state, dec.to_state) == (M, S)
-    # 90 % of the path within 2 m is reached late in the plan, not at its start.
-    assert 0.6 * plan.duration < t_end <= plan.duration
+    # Ends as the UAV arrives at the plan's end (90 % flown and within 0.5 m of the end point),
+    # not when it first passes that point at the start of the (closed) last circle.
+    assert 0.97 * plan.duration < t_end <= plan.duration
+    assert "end reached" in dec.reason
 
 
 def test_priorities_estimation_keeps_precedence_then_mapping_before_estimation() -> None:

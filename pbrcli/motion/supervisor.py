@@ -34,9 +34,11 @@ supervisor decides from the UAV's logged positions passed to :meth:`step`:
   the planned estimation duration (without a plan: of the nominal circle at
   the search altitude);
 - mapping has ended once ``replay_follow_end`` of the planned mapping path
-  has been flown within ``follow_tolerance`` (or after the time budget); a
-  target without a b-cylinder has no mapping plan and its mapping ends after
-  one full sweep around its centre.
+  has been flown within ``follow_tolerance`` and the UAV is within 0.5 m of
+  the plan's end point (the fraction alone would end a flight that follows
+  the plan before its last tenth), or after the time budget; a target
+  without a b-cylinder has no mapping plan and its mapping ends after one
+  full sweep around its centre.
 
 A closed-loop simulation that also uses ``"logged"`` gets, by construction,
 the decisions its replay will get.
@@ -61,6 +63,7 @@ from pbrcli.planning.plans import Plan, plan_estimation, plan_mapping
 FloatArray = NDArray[np.float64]
 
 SWEEP_TOL = math.radians(1.0)  # a sampled orbit ends a hair short of its full angle
+END_RADIUS = 0.5  # m: mapping has reached its end point (the last circle closes on its start)
 
 
 class MotionState(StrEnum):
@@ -110,8 +113,10 @@ class _Phase:
         self.tolerance = tolerance
         self.samples = plan.trajectory.path(0.25) if plan is not None else np.zeros((0, 3))
         self.visited = np.zeros(len(self.samples), dtype=bool)
+        self.last_position: FloatArray | None = None
 
     def observe(self, p: FloatArray) -> None:
+        self.last_position = p
         d = p[:2] - self.axis_xy
         if np.hypot(*d) > 1e-6:
             az = math.atan2(d[1], d[0])
@@ -120,6 +125,11 @@ class _Phase:
             self.last_azimuth = az
         if len(self.samples):
             self.visited |= np.linalg.norm(self.samples - p[None, :], axis=1) <= self.tolerance
+
+    def at_end(self) -> bool:
+        """Whether the last observed position is within END_RADIUS of the plan's final point."""
+        return self.last_position is not None and len(self.samples) > 0 and bool(
+            np.linalg.norm(self.last_position - self.samples[-1]) <= END_RADIUS)
 
     @property
     def flown_fraction(self) -> float:
@@ -287,8 +297,8 @@ class MotionSupervisor:
         ph = self._phase
         assert ph is not None
         if ph.plan is not None:
-            if ph.flown_fraction >= self.cfg.replay_follow_end:
-                return [self._end_mapping(t, f"{ph.flown_fraction:.0%} of the mapping path flown")]
+            if ph.flown_fraction >= self.cfg.replay_follow_end and ph.at_end():
+                return [self._end_mapping(t, f"{ph.flown_fraction:.0%} of the mapping path flown, end reached")]
             if t - ph.t0 >= self.cfg.replay_time_budget * ph.plan.duration:
                 return [self._end_mapping(t, "mapping time budget passed")]
         elif abs(ph.sweep) >= 2 * math.pi - SWEEP_TOL:
