@@ -17,6 +17,8 @@ rosbags' readers do the parsing; this module adds what pbrmap needs on top:
 from __future__ import annotations
 
 import heapq
+import os
+import struct
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -152,6 +154,12 @@ class RosbagsBackend:
         yield from heapq.merge(*gens, key=lambda rec: rec[0])
 
     def _storage_records(self, storage: Any, conns: list[Connection]) -> Iterator[tuple[int, str, bytes | memoryview]]:
+        if self.ros1 and _uncompressed_ros1(storage):
+            yield from _ros1_direct(storage, conns)
+            return
+        if not self._message_compressed and getattr(storage, "chunks", None) and hasattr(storage, "statistics"):
+            yield from _mcap_direct(storage, conns)
+            return
         decompress = zstd.decompress if self._message_compressed else None
         for conn, t_ns, raw in storage.messages(conns, None, None):
             yield t_ns, conn.topic, (decompress(raw) if decompress else raw)
@@ -197,9 +205,12 @@ class RosbagsBackend:
                                                                vision_layout=layout)
 
     def _deserialize(self, store: Any, raw: bytes | memoryview, msgtype: str) -> Any:
+        # A memoryview keeps rosbags from copying the payload (it slices off the CDR
+        # header), so image arrays are views of the message bytes (read-only).
+        view = raw if isinstance(raw, memoryview) else memoryview(raw)
         if self.ros1:
-            return store.deserialize_ros1(raw, msgtype)
-        return store.deserialize_cdr(raw, msgtype)
+            return store.deserialize_ros1(view, msgtype)
+        return store.deserialize_cdr(view, msgtype)
 
     def close(self) -> None:
         """Close every reader that was opened."""
@@ -209,3 +220,88 @@ class RosbagsBackend:
             except Exception:  # noqa: S110 - closing a reader that failed to open
                 pass
         self._readers = []
+
+
+def _uncompressed_ros1(reader: Any) -> bool:
+    """Whether every chunk of a rosbags ROS 1 reader is stored without compression."""
+    from rosbags.rosbag1.reader import decompressors
+
+    identity = decompressors["none"]
+    chunks = getattr(reader, "chunks", None)
+    return isinstance(chunks, dict) and bool(chunks) and all(
+        getattr(c, "decompressor", None) is identity for c in chunks.values())
+
+
+def _ros1_direct(reader: Any, conns: list[Connection]) -> Iterator[tuple[int, str, bytes | memoryview]]:
+    """Messages of an uncompressed ROS 1 bag read straight from the file, one copy per payload.
+
+    rosbags reads a whole chunk and then copies each message out of it; for
+    uncompressed chunks the index already gives each message's place, so it is
+    read once, directly. The same records, in the same (index time) order.
+    """
+    from rosbags.rosbag1 import ReaderError
+    from rosbags.rosbag1.reader import Header, RecordType, read_uint32
+
+    topic_of = {c.id: c.topic for c in reader.connections}
+    indexes = [reader.indexes[c.id] for c in conns]
+    with open(reader.path, "rb") as fh:
+        for entry in heapq.merge(*indexes):
+            chunk = reader.chunks[entry.chunk_pos]
+            fh.seek(chunk.datapos + entry.offset)
+            while True:
+                header = Header.read(fh)
+                op = header.get_uint8("op")
+                if op != RecordType.CONNECTION:
+                    break
+                fh.seek(read_uint32(fh), os.SEEK_CUR)
+            if op != RecordType.MSGDATA:
+                raise ReaderError("Expected to find message data.")
+            size = read_uint32(fh)
+            data = fh.read(size)
+            if len(data) != size:
+                raise ReaderError("Message data is truncated.")
+            yield entry.time, topic_of[header.get_uint32("conn")], data
+
+
+def _mcap_direct(reader: Any, conns: list[Connection]) -> Iterator[tuple[int, str, bytes | memoryview]]:
+    """Messages of a chunked MCAP file with no copy beyond reading (and decompressing) each chunk.
+
+    rosbags copies every message out of its chunk twice; here each payload is a
+    memoryview slice of its chunk. Chunks are merged lazily by their start time
+    (a chunk is read only when its messages are due), and the messages of one
+    chunk are sorted by log time, as MCAP does not require them in order.
+    """
+    from rosbags.rosbag2.storage_mcap import decompress
+
+    topic_of = {c.id: c.topic for c in conns}
+    fh = open(reader.path, "rb")  # noqa: SIM115 - closed in the finally below
+
+    def chunk_records(chunk: Any) -> Iterator[tuple[int, str | None, memoryview | None]]:
+        yield chunk.message_start_time, None, None  # placeholder: the merge peeks without reading
+        fh.seek(chunk.chunk_start_offset + 9 + 24)
+        (crc,) = struct.unpack("<I", fh.read(4))
+        fh.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
+        data = fh.read(chunk.compressed_size)
+        if chunk.compression:
+            data = decompress(data, chunk.compression, chunk.uncompressed_size, crc)
+        view = memoryview(data)
+        out = []
+        pos, end = 0, len(view)
+        while pos + 9 <= end:
+            op = view[pos]
+            (size,) = struct.unpack_from("<Q", view, pos + 1)
+            if op == 0x05:
+                channel, _seq, log_time, _pub = struct.unpack_from("<HIQQ", view, pos + 9)
+                if channel in topic_of:
+                    out.append((log_time, topic_of[channel], view[pos + 9 + 22: pos + 9 + size]))
+            pos += 9 + size
+        out.sort(key=lambda rec: rec[0])
+        yield from out
+
+    try:
+        gens = [chunk_records(c) for c in reader.chunks if any(c.channel_count.get(cid, 0) for cid in topic_of)]
+        for t_ns, topic, raw in heapq.merge(*gens, key=lambda rec: rec[0]):
+            if topic is not None and raw is not None:
+                yield t_ns, topic, raw
+    finally:
+        fh.close()

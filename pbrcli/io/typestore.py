@@ -121,16 +121,33 @@ def build_typestore(
     distro : the ROS 2 distribution the log names, if any.
     embedded : definitions parsed from the log (see :func:`parse_definition`).
     vision_layout : force one vision_msgs layout (default: by distribution).
+
+    Generating the code of ~150 message classes costs ~0.2 s, more than reading
+    a short log, so the common case is kept cheap: rosbags' precompiled store
+    plus only the types it lacks. Only a log whose stored definitions
+    contradict the built-in ones pays for a full rebuild.
     """
     base = get_typestore(base_store_for(distro, ros1))
     layout = vision_layout or vision_layout_for(distro, ros1)
+    extra: Typesdict = shipped_types(layout)
+    extra.update(embedded or {})
+    conflicts = [k for k, v in extra.items() if k in base.fielddefs and not _same_fields(base.fielddefs[k], v)]
+    if not conflicts:
+        new = {k: v for k, v in extra.items() if k not in base.fielddefs}
+        if new:
+            base.register(new)
+        return base
     merged: Typesdict = dict(base.fielddefs)
-    merged.update(shipped_types(layout))
-    merged.update(embedded or {})
+    merged.update(extra)
     store = get_typestore(Stores.EMPTY)
     # The empty store already holds the builtin time types; register the rest at once.
     store.register({k: v for k, v in merged.items() if k not in store.fielddefs})
     return store
+
+
+def _same_fields(have: Any, new: Any) -> bool:
+    """Whether two parsed definitions have the same fields (names case-insensitive, as rosbags compares)."""
+    return [(f[0].lower(), f[1]) for f in have[1]] == [(f[0].lower(), f[1]) for f in new[1]]
 
 
 @lru_cache(maxsize=8)
