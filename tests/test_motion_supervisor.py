@@ -173,3 +173,23 @@ def test_estimation_without_a_plan_ends_by_the_nominal_budget() -> None:
     assert sup.step(cfg.replay_time_budget * nominal - 0.1, {}, low_uav, CENTRES) == []
     d = sup.step(cfg.replay_time_budget * nominal, {}, low_uav, CENTRES)
     assert trans(d) == [(E, S, 1)] and d[0].drop_target
+
+
+def test_phase_report_counts_circles_flown() -> None:
+    from pbrcli.motion.follow import phase_report
+    from pbrcli.planning.plans import plan_mapping
+
+    tall = BCylinder((20.0, 0.0), 0.0, 6.0, 1.0)
+    plan = plan_mapping(tall, UAV, MotionConfig(), math.radians(60), t_start=100.0)
+    t = 100.0 + np.arange(0.0, plan.duration, 0.2)
+    pos = plan.trajectory.sample(t - 100.0)[0]
+    full = phase_report(plan, t, pos, 100.0 + plan.duration)
+    assert full.circles_planned == 3 and full.circles_flown == 3
+    assert full.follow_fraction == pytest.approx(1.0)
+    assert full.swept_deg == pytest.approx(3 * 360.0, abs=1.0)
+    # The log stops half way: fewer circles, less of the path.
+    half = phase_report(plan, t, pos, 100.0 + plan.duration / 2)
+    assert half.circles_flown < 3 and half.follow_fraction < 0.7
+    # Hovering beside the rock flies no circle at all.
+    hover = phase_report(plan, t, np.tile(pos[:1], (len(t), 1)), 100.0 + plan.duration)
+    assert hover.circles_flown == 0 and hover.swept_deg == 0.0
