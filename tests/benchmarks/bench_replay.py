@@ -4,7 +4,8 @@ Writes two synthetic ROS 1 logs of the same flight (a UAV circling one rock,
 30 Hz poses, 10 Hz logged detections, CameraInfo at 1 Hz, /tf_static), a
 short one and one four times longer, and replays each in a fresh Python
 process (so that the peak resident memory, ``ru_maxrss``, is the replay's
-own), with and without the Rerun recording, side by side in one run.
+own), with and without the Rerun recording, side by side in one run; and
+the shipped sample log ``sample_data/granite_dells.bag`` when it exists.
 Imports are done before the clock starts. Prints the figures; asserts
 nothing about time. Run with ``make bench`` or
 ``python tests/benchmarks/bench_replay.py``.
@@ -20,6 +21,7 @@ import tempfile
 from pathlib import Path
 
 TESTS = Path(__file__).resolve().parents[1]
+SAMPLE_LOG = TESTS.parent / "sample_data" / "granite_dells.bag"
 SHORT_S = 120.0
 FACTOR = 4
 
@@ -69,6 +71,8 @@ def test_replay_speed_and_memory() -> None:
         print(f"\nreplay benchmark (load average {os.getloadavg()[0]:.1f}; 2 cores shared)")
         print(f"{'log':>8} {'record':>6} {'frames':>6} {'elapsed s':>9} {'x real time':>11} "
               f"{'maxrss MB':>9} {'after imports MB':>16} {'python peak MB':>14}")
+        if SAMPLE_LOG.is_file():  # the shipped sample log (pbrmap simulate granite_dells), when made
+            logs.append(SAMPLE_LOG)
         for log in logs:
             for record in (False, True):
                 r = _replay(log, folder / "RUN", record)
