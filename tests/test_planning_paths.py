@@ -147,3 +147,43 @@ def test_lawnmower_clips_to_a_triangle() -> None:
 def test_bad_regions_refused(poly: list[list[float]]) -> None:
     with pytest.raises(PlanError):
         check_polygon(poly)
+
+
+def _point_in_or_on(poly: np.ndarray, p: np.ndarray, tol: float = 1e-6) -> bool:
+    """Even-odd test, points on an edge counted inside."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
+    if np.min(np.linalg.norm(a + t[:, None] * ab - p, axis=1)) <= tol:
+        return True
+    inside = False
+    for (x1, y1), (x2, y2) in zip(a, b, strict=True):
+        if (y1 > p[1]) != (y2 > p[1]) and p[0] < x1 + (p[1] - y1) * (x2 - x1) / (y2 - y1):
+            inside = not inside
+    return inside
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_lawnmower_on_random_convex_regions(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    # One vertex in each of k equal sectors: convex, around its centre, never a sliver.
+    k = int(rng.integers(3, 10))
+    ang = 2 * math.pi * (np.arange(k) + rng.uniform(0.2, 0.8, k)) / k
+    r = rng.uniform(50, 200)
+    poly = np.column_stack([r * np.cos(ang), r * np.sin(ang)]) + rng.uniform(-1000, 1000, 2)
+    spacing = rng.uniform(5, 30)
+    heading = rng.uniform(-math.pi, math.pi)
+    kp = lawnmower(poly, 12.0, spacing, heading)
+    # Every line end lies on the region's boundary.
+    assert all(_point_in_or_on(poly, p, 1e-6) for p in kp[:, :2])
+    # Lines run along the heading, neighbouring lines exactly one spacing apart.
+    d = np.array([math.cos(heading), math.sin(heading)])
+    n = np.array([-d[1], d[0]])
+    for i in range(0, len(kp), 2):
+        seg = kp[i + 1, :2] - kp[i, :2]
+        assert abs(seg @ n) < 1e-6
+    offsets = kp[::2, :2] @ n
+    assert np.allclose(np.abs(np.diff(offsets)), spacing)
+    # The outer lines lie at most half a spacing (plus the rounding leftover) inside the region.
+    w = poly @ n
+    assert offsets.min() - w.min() <= spacing and w.max() - offsets.max() <= spacing
