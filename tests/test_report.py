@@ -131,3 +131,13 @@ def test_fragility_json_has_outline_and_direction_curve(report_run: Path) -> Non
     assert outline.shape[1] == 2 and len(outline) >= 4
     assert np.ptp(outline, axis=0) == pytest.approx([0.5, 0.5], abs=0.03)
     assert len(p["alpha_by_direction"]["alpha_rad"]) == 72
+
+
+def test_failed_reconstruction_gives_its_reason(tmp_path: Path) -> None:
+    run = make_run(tmp_path / "run", SEVEN[:1], gps=False)
+    meta = run / "reconstructions" / "1" / "reconstruction.json"
+    meta.write_text(json.dumps({"status": "failed", "reason": "too few usable frames: 2 < 5"}))
+    build_report(run, surface="convex_hull")
+    (x,) = rows(run)
+    assert x["status"] == "not reconstructed" and x["reason"] == "too few usable frames: 2 < 5"
+    assert x["alpha_deg"] == ""

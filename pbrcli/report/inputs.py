@@ -35,7 +35,8 @@ class Reconstruction:
     ``files`` maps file names present (``dense.ply`` ...) to their path
     relative to ``RUN/report/`` (for links). ``info`` is reconstruction.json
     (empty when absent). ``status`` is ``"reconstructed"`` or ``"not
-    reconstructed"`` with ``reason``.
+    reconstructed"`` with ``reason`` (reconstruction.json's own reason when
+    it says ``status: failed``, as ``pbrmap reconstruct`` writes).
     """
 
     folder: Path
@@ -126,10 +127,13 @@ def _reconstruction(run_path: Path, target_id: int, record: dict[str, Any]) -> R
             info = loaded if isinstance(loaded, dict) else {}
         except (json.JSONDecodeError, UnicodeDecodeError):
             info = {"status": "damaged", "reason": "reconstruction.json is not valid JSON"}
-    if files:
+    failed = info.get("status") not in (None, "ok")
+    if files and not failed:
         return Reconstruction(folder, files, info, "reconstructed", "")
     if info.get("reason"):
         reason = str(info["reason"])
+    elif failed:
+        reason = f"reconstruction ended with status {info.get('status')!r}"
     elif not (run_path / "reconstructions").is_dir():
         reason = "pbrmap reconstruct has not been run on this RUN"
     elif str(record.get("state")) not in PBR_STATES:
