@@ -226,3 +226,29 @@ def test_json_mcap_without_ros2_profile_through_mcap_library(tmp_path: Path) -> 
     with open_log(path) as log:
         assert log.storage == "mcap" and log.topics["/pt"].count == 3 and log.duration == pytest.approx(2.0)
         assert [m.decode()["x"] for m in log.messages()] == [1, 2, 3]
+
+
+def test_metadata_yaml_means_its_folder_and_folders_of_files_get_a_hint(tmp_path: Path) -> None:
+    out = write_flight(tmp_path / "bag", "ros2-mcap", n=1)
+    with open_log(out / "metadata.yaml") as log:
+        assert log.paths == [out] and log.topics[COLOR].count == 1
+    loose = tmp_path / "loose"
+    loose.mkdir()
+    (loose / "x.db3").write_bytes(b"")
+    with pytest.raises(LogError, match=r"give the file\(s\) inside instead \(x.db3\)"):
+        open_log(loose)
+    with pytest.raises(LogError, match="only ROS 1 bags can be merged"):
+        open_log([out, out])
+
+
+def test_early_break_releases_the_files(tmp_path: Path) -> None:
+    for fmt in ("ros1", "mcap"):
+        path = write_flight(tmp_path / f"f{fmt}", fmt, n=3)
+        with open_log(path) as log:
+            for m in log.messages():
+                m.decode()
+                break
+            # a second pass after abandoning the first still reads everything, in order
+            assert len(list(log.messages())) == log.message_count
+        with pytest.raises(LogError, match="closed"):
+            list(log.messages())

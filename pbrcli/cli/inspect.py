@@ -30,17 +30,19 @@ def parse_topic_overrides(values: tuple[str, ...]) -> dict[str, str]:
 def probe_roles(log: LogReader, roles: TopicRoles) -> dict[str, str]:
     """Decode and convert the first message of each role's topic; a one-line summary (or problem) each.
 
-    Reads only the role topics and stops once each has given one message.
+    Reads only the first message of each role topic.
     """
     from pbrcli.io import messages as conv
 
-    topic_role = {getattr(roles, r): r for r in ROLES if getattr(roles, r)}
     out: dict[str, str] = {}
-    for msg in log.messages(topic_role):
-        role = topic_role[msg.topic]
-        if role in out:
-            if len(out) == len(topic_role):
-                break
+    for role in ROLES:
+        topic = getattr(roles, role)
+        if not topic or role in out:
+            continue
+        # One topic at a time: a role topic that starts late must not make us read every image before it.
+        msg = next(iter(log.messages([topic])), None)
+        if msg is None:
+            out[role] = "no message could be read"
             continue
         try:
             obj = msg.decode()
@@ -63,8 +65,6 @@ def probe_roles(log: LogReader, roles: TopicRoles) -> dict[str, str]:
                 out[role] = f"{len(conv.to_transforms(obj))} transforms"
         except PbrmapError as exc:
             out[role] = f"cannot use: {exc.message}"
-        if len(out) == len(topic_role):
-            break
     return out
 
 

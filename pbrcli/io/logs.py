@@ -43,7 +43,9 @@ def sniff_format(path: Path) -> str:
     if path.is_dir():
         if (path / "metadata.yaml").is_file():
             return "ros2-dir"
-        raise LogError("a folder without metadata.yaml is not a ROS 2 bag", path)
+        inside = sorted(p.name for p in path.iterdir() if p.suffix in (".bag", ".db3", ".mcap"))
+        hint = f"; give the file(s) inside instead ({', '.join(inside[:3])})" if inside else ""
+        raise LogError(f"a folder without metadata.yaml is not a ROS 2 bag{hint}", path)
     try:
         with open(path, "rb") as fh:
             head = fh.read(16)
@@ -196,11 +198,13 @@ class LogReader:
 
 def _as_paths(path_or_paths: str | Path | Sequence[str | Path]) -> list[Path]:
     if isinstance(path_or_paths, (str, Path)):
-        return [Path(path_or_paths)]
-    paths = [Path(p) for p in path_or_paths]
+        paths = [Path(path_or_paths)]
+    else:
+        paths = [Path(p) for p in path_or_paths]
     if not paths:
         raise LogError("no log given")
-    return paths
+    # A ROS 2 bag named by its metadata.yaml means the bag folder.
+    return [p.parent if p.name == "metadata.yaml" and p.is_file() else p for p in paths]
 
 
 def open_log(path_or_paths: str | Path | Sequence[str | Path]) -> LogReader:
