@@ -143,6 +143,7 @@ def test_lawnmower_clips_to_a_triangle() -> None:
     [[0, 0], [1, 1]],  # two points
     [[0, 0], [10, 10], [10, 0], [0, 10]],  # bow tie
     [[0, 0], [1, 0], [2, 0]],  # zero area
+    [[0, 0], [10, 0], [10, 10], [5, 0], [0, 10]],  # a vertex touching a non-adjacent edge
 ])
 def test_bad_regions_refused(poly: list[list[float]]) -> None:
     with pytest.raises(PlanError):
@@ -187,3 +188,13 @@ def test_lawnmower_on_random_convex_regions(seed: int) -> None:
     # The outer lines lie at most half a spacing (plus the rounding leftover) inside the region.
     w = poly @ n
     assert offsets.min() - w.min() <= spacing and w.max() - offsets.max() <= spacing
+
+
+def test_long_simple_ring_accepted_and_a_swap_refused() -> None:
+    a = np.linspace(0, 2 * math.pi, 600, endpoint=False)
+    ring = np.column_stack([500 * np.cos(a), 500 * np.sin(a)])
+    assert len(check_polygon(np.vstack([ring, ring[:1]]))) == 600  # closing vertex dropped
+    bad = ring.copy()
+    bad[[10, 300]] = bad[[300, 10]]
+    with pytest.raises(PlanError, match="not simple"):
+        check_polygon(bad)

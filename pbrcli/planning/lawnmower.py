@@ -56,29 +56,39 @@ def polygon_area(poly: FloatArray) -> float:
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
-def _is_simple(poly: FloatArray) -> bool:
-    """True when no two non-adjacent edges intersect (and adjacent ones meet only at their vertex)."""
+def _is_simple(poly: FloatArray, block: int = 256) -> bool:
+    """True when no two non-adjacent edges intersect (and adjacent ones meet only at their vertex).
+
+    Edges i and j cross properly when each one's end points lie strictly on
+    both sides of the other's line (opposite signs of the 2D cross products);
+    a vertex lying on a non-adjacent edge (collinear and within it) also makes
+    the polygon non-simple. All pairs are tested, ``block`` rows of edges at a
+    time so that memory stays O(block * K) for long GIS rings.
+    """
     k = len(poly)
     a, b = poly, np.roll(poly, -1, axis=0)
     d = b - a
+    eps = 1e-12 * max(1.0, float(np.max(np.abs(poly))) ** 2)
 
     def cross(u: FloatArray, v: FloatArray) -> FloatArray:
         return np.asarray(u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0])
 
-    # Orientation of every edge j's end points relative to every edge i, all pairs at once.
-    o1 = cross(d[:, None], a[None, :] - a[:, None])
-    o2 = cross(d[:, None], b[None, :] - a[:, None])
-    straddle_ij = (o1 * o2) < 0
-    i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
-    adjacent = (i == j) | ((i + 1) % k == j) | ((j + 1) % k == i)
-    crossing = straddle_ij & straddle_ij.T & ~adjacent
-    if np.any(crossing):
-        return False
-    # Collinear overlaps and touching vertices of non-adjacent edges.
-    eps = 1e-12 * max(1.0, float(np.max(np.abs(poly))) ** 2)
-    touch1 = (np.abs(o1) <= eps) & _between(a[None, :], a[:, None], b[:, None])
-    touch2 = (np.abs(o2) <= eps) & _between(b[None, :], a[:, None], b[:, None])
-    return not bool(np.any((touch1 | touch2) & ~adjacent))
+    j = np.arange(k)
+    for start in range(0, k, block):
+        i = np.arange(start, min(k, start + block))
+        ai, bi, di = a[i][:, None], b[i][:, None], d[i][:, None]
+        o1 = cross(di, a[None, :] - ai)  # a_j relative to edge i
+        o2 = cross(di, b[None, :] - ai)  # b_j relative to edge i
+        p1 = cross(d[None, :], ai - a[None, :])  # a_i relative to edge j
+        p2 = cross(d[None, :], bi - a[None, :])  # b_i relative to edge j
+        ii, jj = i[:, None], j[None, :]
+        adjacent = (ii == jj) | ((ii + 1) % k == jj) | ((jj + 1) % k == ii)
+        crossing = (o1 * o2 < 0) & (p1 * p2 < 0)
+        touch = ((np.abs(o1) <= eps) & _between(a[None, :], ai, bi)) | (
+            (np.abs(o2) <= eps) & _between(b[None, :], ai, bi))
+        if np.any((crossing | touch) & ~adjacent):
+            return False
+    return True
 
 
 def _between(p: FloatArray, a: FloatArray, b: FloatArray) -> NDArray[np.bool_]:
