@@ -23,6 +23,7 @@ class _DefaultTarget(click.Group):
     """A group whose first argument, when not a subcommand, is a target file for ``plan target``."""
 
     def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        """Insert ``target`` in front of arguments that do not start with a subcommand."""
         if args and args[0] not in self.commands and args[0] not in ("-h", "--help"):
             args = ["target", *args]
         return super().parse_args(ctx, args)

@@ -92,6 +92,7 @@ class PhaseReport:
     circles_flown: int
 
     def to_dict(self) -> dict[str, Any]:
+        """The report as plain JSON-ready values."""
         return {"kind": self.kind, "target": self.target_id, "t_start": self.t_start, "t_end": self.t_end,
                 "follow_fraction": self.follow_fraction, "swept_deg": self.swept_deg,
                 "circles_planned": self.circles_planned, "circles_flown": self.circles_flown}

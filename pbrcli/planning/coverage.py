@@ -43,6 +43,7 @@ class Coverage:
     n_views: int
 
     def to_dict(self) -> dict[str, float | int]:
+        """``{"side", "base", "base_height", "n_views"}`` for plan.json."""
         return {"side": self.side, "base": self.base, "base_height": self.base_height, "n_views": self.n_views}
 
 

@@ -82,6 +82,7 @@ class Trajectory:
 
     @property
     def degree(self) -> int:
+        """Polynomial degree of the pieces."""
         return int(self.coeffs.shape[1] - 1)
 
     def derivative(self, t: ArrayLike, order: int = 0) -> FloatArray:

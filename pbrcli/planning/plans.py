@@ -56,6 +56,7 @@ class Plan:
 
     @property
     def duration(self) -> float:
+        """Flight time of the trajectory (s)."""
         return self.trajectory.duration
 
     def roi(self) -> FloatArray | None:
