@@ -82,6 +82,9 @@ class MotionLink:
 
         if uav_position is None:
             return []
+        if not changed and self.searching:
+            # in search the supervisor reacts only to target state changes: skip the call
+            return []
         states: dict[int, str] = {}
         centres: dict[int, FloatArray] = {}
         for tid, tg in targets.items():
