@@ -252,3 +252,29 @@ def test_early_break_releases_the_files(tmp_path: Path) -> None:
             assert len(list(log.messages())) == log.message_count
         with pytest.raises(LogError, match="closed"):
             list(log.messages())
+
+
+def test_plain_mcap_without_summary_and_with_an_undecodable_encoding(tmp_path: Path) -> None:
+    from mcap.writer import IndexType, Writer
+
+    path = tmp_path / "nosummary.mcap"
+    with open(path, "wb") as fh:
+        w = Writer(fh, use_statistics=False, use_summary_offsets=False, index_types=IndexType.NONE, repeat_channels=False,
+                   repeat_schemas=False)
+        w.start(profile="", library="test")
+        js = w.register_channel(topic="/j", message_encoding="json", schema_id=0)
+        pb = w.register_channel(topic="/p", message_encoding="protobuf",
+                                schema_id=w.register_schema(name="pkg.Msg", encoding="protobuf", data=b"x"))
+        for k in range(4):
+            w.add_message(channel_id=js, log_time=(10 + k) * 10**9, publish_time=0, data=b'{"k": %d}' % k)
+        w.add_message(channel_id=pb, log_time=11 * 10**9 + 5, publish_time=0, data=b"\x08\x01")
+        w.finish()
+    with open_log(path) as log:
+        assert log.storage == "mcap" and {n: t.count for n, t in log.topics.items()} == {"/j": 4, "/p": 1}
+        assert log.topics["/j"].definition_available and not log.topics["/p"].definition_available
+        assert log.start == 10.0 and log.end == 13.0
+        msgs = list(log.messages())
+        assert [m.topic for m in msgs] == ["/j", "/j", "/p", "/j", "/j"]
+        with pytest.raises(LogError, match="protobuf"):
+            msgs[2].decode()
+        assert msgs[3].decode() == {"k": 2}

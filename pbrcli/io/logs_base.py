@@ -20,7 +20,9 @@ class TopicInfo:
     ``rate_hz`` is the mean rate over the whole log, ``count / duration`` (Hz;
     0 when the log lasts no time), as ``ros2 bag info`` would suggest it;
     ``definition_available`` says whether pbrmap can decode the messages
-    (a definition is stored in the log, shipped with pbrmap, or built in).
+    (a definition is stored in the log, shipped with pbrmap, or built in);
+    ``serialization`` is how the payloads are encoded ("ros1", "cdr", or an
+    MCAP message encoding such as "json").
     """
 
     name: str
