@@ -138,7 +138,11 @@ def survey_command(region: Path, altitude: float | None, spacing: float | None, 
 
     cfg = build_config(config_path, overrides)
     geo = GeoOrigin.parse(origin) if origin is not None else None
+    given = geo
     poly, geo = load_region(region, geo)
+    if given is None and geo is not None:
+        click.echo(f"GPS origin (home) {geo.latitude:.7f}, {geo.longitude:.7f}, {geo.altitude:g} m "
+                   "(the region's first vertex; pass --origin to choose it)")
     alt = cfg.motion.search_altitude if altitude is None else altitude
     if not (math.isfinite(alt) and alt > 0):
         raise UsageError(f"--altitude must be positive, got {alt}")
