@@ -142,7 +142,7 @@ def survey_command(region: Path, altitude: float | None, spacing: float | None, 
     poly, geo = load_region(region, geo)
     if given is None and geo is not None:
         click.echo(f"GPS origin (home) {geo.latitude:.7f}, {geo.longitude:.7f}, {geo.altitude:g} m "
-                   "(the region's first vertex; pass --origin to choose it)")
+                   "(from the region file, or its first vertex; pass --origin to choose it)")
     alt = cfg.motion.search_altitude if altitude is None else altitude
     if not (math.isfinite(alt) and alt > 0):
         raise UsageError(f"--altitude must be positive, got {alt}")
