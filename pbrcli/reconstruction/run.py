@@ -1,0 +1,228 @@
+"""``pbrmap reconstruct``: every converged or mapped target of a RUN, in parallel processes.
+
+For each target with a b-cylinder in state converged or mapped, a job is
+built from the RUN (mapping spans from the motion decisions, log topics,
+camera, T_b_c, configuration) and run by :func:`~pbrcli.reconstruction.target.reconstruct_target`
+in a worker process (``spawn``: Open3D and fork do not mix). A worker
+reports its progress through a queue to the parent, which draws one tqdm bar
+per target. When every worker is done, the parent, the only writer of the
+RUN's shared files, replaces each reconstructed target's points by its
+compact cloud (``points/<id>.npy``), sets its state to mapped in
+targets.json and adds the ``target_state`` event to events.jsonl.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import threading
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pbrcli import RUN_FORMAT_VERSION
+from pbrcli.config import Config, config_to_dict
+from pbrcli.errors import RunFolderError
+from pbrcli.io.atomic import atomic_open, write_json
+from pbrcli.io.clouds import read_ply
+from pbrcli.pipeline.run_folder import RunFolder, jsonable, load_run
+from pbrcli.reconstruction.frames import mapping_windows
+from pbrcli.reconstruction.target import TargetJob, is_complete, reconstruct_target
+
+#: Target states that are reconstructed.
+RECONSTRUCTED_STATES = ("converged", "mapped")
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What happened to one target: status ``ok``, ``failed`` or ``skipped``, the reason, point counts."""
+
+    target_id: int
+    status: str
+    reason: str | None = None
+    n_dense: int = 0
+    n_compact: int = 0
+    frames_used: int = 0
+    seconds: float = 0.0
+
+
+def build_jobs(run: RunFolder, cfg: Config, method: str, ids: Sequence[int] | None = None) -> list[TargetJob]:
+    """One job per target to reconstruct (converged or mapped, with a b-cylinder; ``ids`` to choose)."""
+    info = run.info
+    roles = info.get("roles") or {}
+    camera = info.get("camera")
+    if not camera or "K" not in camera:
+        raise RunFolderError("run.json has no camera model (the log had no CameraInfo?)", run.path / "run.json")
+    events = list(run.events())
+    jobs = []
+    for t in run.targets:
+        tid = int(t["id"])
+        if ids is not None and tid not in ids:
+            continue
+        if t.get("state") not in RECONSTRUCTED_STATES or not t.get("b_cylinder"):
+            continue
+        jobs.append(TargetJob(
+            run_path=str(run.path), target_id=tid, b_cylinder=dict(t["b_cylinder"]),
+            windows=mapping_windows(events, tid), log_paths=[str(p) for p in run.log_paths],
+            color_topic=roles.get("color"), depth_topic=roles.get("depth"), camera=dict(camera),
+            T_b_c=[list(map(float, r)) for r in info["T_b_c"]], config=config_to_dict(cfg), method=method))
+    if ids is not None:
+        missing = sorted(set(ids) - {j.target_id for j in jobs})
+        if missing:
+            raise RunFolderError(f"target {missing[0]} is not converged or mapped with a b-cylinder",
+                                 run.path / "targets.json")
+    return jobs
+
+
+def _worker(job: TargetJob, queue: Any) -> dict[str, Any]:
+    def progress(stage: str, done: int, total: int) -> None:
+        queue.put((job.target_id, stage, done, total))
+
+    return reconstruct_target(job, progress)
+
+
+def _outcome(job: TargetJob, report: dict[str, Any]) -> Outcome:
+    pts = report.get("points") or {}
+    return Outcome(job.target_id, str(report["status"]), report.get("reason"), int(pts.get("dense", 0)),
+                   int(pts.get("compact", 0)), int(report.get("frames_used", 0)),
+                   float((report.get("timings_s") or {}).get("total", 0.0)))
+
+
+class _Bars:
+    """One tqdm bar per target, fed from (target, stage, done, total) messages."""
+
+    def __init__(self, ids: Sequence[int], enabled: bool) -> None:
+        self.bars: dict[int, Any] = {}
+        if enabled:
+            from tqdm import tqdm
+
+            for pos, tid in enumerate(ids):
+                self.bars[tid] = tqdm(total=1, position=pos, desc=f"target {tid}", leave=True,
+                                      unit="frame", dynamic_ncols=True)
+
+    def update(self, tid: int, stage: str, done: int, total: int) -> None:
+        bar = self.bars.get(tid)
+        if bar is None:
+            return
+        bar.set_description(f"target {tid} {stage}")
+        bar.total = max(total, 1)
+        bar.n = done
+        bar.refresh()
+
+    def close(self) -> None:
+        for bar in self.bars.values():
+            bar.close()
+
+
+def _bar_progress(bars: _Bars, tid: int) -> Callable[[str, int, int], None]:
+    def progress(stage: str, done: int, total: int) -> None:
+        bars.update(tid, stage, done, total)
+
+    return progress
+
+
+def run_jobs(jobs: Sequence[TargetJob], n_jobs: int, progress: bool) -> list[dict[str, Any]]:
+    """Run the jobs, ``n_jobs`` processes at a time (1: in this process); reports in job order."""
+    bars = _Bars([j.target_id for j in jobs], progress)
+    reports: dict[int, dict[str, Any]] = {}
+    try:
+        if n_jobs <= 1 or len(jobs) <= 1:
+            for job in jobs:
+                reports[job.target_id] = reconstruct_target(job, _bar_progress(bars, job.target_id))
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Manager() as manager:
+                queue = manager.Queue()
+                stop = threading.Event()
+
+                def pump() -> None:
+                    while not stop.is_set():
+                        try:
+                            msg = queue.get(timeout=0.2)
+                        except Exception:  # queue.Empty, or the manager going away at the end
+                            continue
+                        bars.update(*msg)
+
+                th = threading.Thread(target=pump, daemon=True)
+                th.start()
+                try:
+                    with ProcessPoolExecutor(max_workers=min(n_jobs, len(jobs)), mp_context=ctx) as pool:
+                        futures = {pool.submit(_worker, job, queue): job for job in jobs}
+                        for fut in as_completed(futures):
+                            reports[futures[fut].target_id] = fut.result()
+                finally:
+                    stop.set()
+                    th.join()
+    finally:
+        bars.close()
+    return [reports[j.target_id] for j in jobs]
+
+
+def _replace_events(run_path: Path, new_events: list[dict[str, Any]]) -> None:
+    """Rewrite events.jsonl atomically with ``new_events`` merged in ``t`` order (stable for ties)."""
+    p = run_path / "events.jsonl"
+    lines = p.read_text(encoding="utf-8").splitlines() if p.is_file() else []
+    items = [(float(json.loads(line)["t"]), i, line) for i, line in enumerate(lines) if line.strip()]
+    base = len(items)
+    for k, ev in enumerate(new_events):
+        items.append((float(ev["t"]), base + k, json.dumps(jsonable(ev), sort_keys=True)))
+    items.sort(key=lambda x: (x[0], x[1]))
+    with atomic_open(p) as fh:
+        for _, _, line in items:
+            fh.write(line + "\n")
+
+
+def update_run(run: RunFolder, reports: Sequence[dict[str, Any]]) -> None:
+    """Mark reconstructed targets mapped, with the compact cloud as their points (RUN files, atomically)."""
+    events: list[dict[str, Any]] = []
+    by_id = {int(t["id"]): t for t in run.targets}
+    changed = False
+    for rep in reports:
+        if rep.get("status") != "ok":
+            continue
+        tid = int(rep["target"])
+        target = by_id[tid]
+        compact = read_ply(run.path / "reconstructions" / str(tid) / "compact.ply")
+        rel = f"points/{tid}.npy"
+        with atomic_open(run.path / rel, "wb") as fh:
+            np.save(fh, np.ascontiguousarray(compact.points.astype(np.float32)), allow_pickle=False)
+        target["points_file"] = rel
+        target["reconstruction"] = f"reconstructions/{tid}/reconstruction.json"
+        changed = True
+        if target.get("state") != "mapped":
+            stamps = rep.get("frame_stamps") or [target.get("last_update_t") or 0.0]
+            t = float(stamps[-1])
+            events.append({"t": t, "kind": "target_state", "id": tid, "from": target.get("state"),
+                           "to": "mapped", "reason": "reconstructed"})
+            target.setdefault("states", []).append({"t": t, "state": "mapped"})
+            target["state"] = "mapped"
+    if changed:
+        write_json(run.path / "targets.json", {"format_version": RUN_FORMAT_VERSION, "targets": jsonable(run.targets)})
+    if events:
+        _replace_events(run.path, events)
+
+
+def reconstruct_run(run_path: str | Path, cfg: Config, method: str | None = None, n_jobs: int | None = None,
+                    force: bool = False, ids: Sequence[int] | None = None, progress: bool = True,
+                    echo: Callable[[str], None] | None = None) -> list[Outcome]:
+    """Reconstruct the targets of a RUN; one :class:`Outcome` per target considered."""
+    run = load_run(run_path)
+    chosen = method or cfg.reconstruction.method
+    jobs = build_jobs(run, cfg, chosen, ids)
+    todo, outcomes = [], {}
+    for job in jobs:
+        if not force and is_complete(job.out_dir):
+            outcomes[job.target_id] = Outcome(job.target_id, "skipped", "already reconstructed (use --force)")
+        else:
+            todo.append(job)
+    n = n_jobs if n_jobs is not None else (os.cpu_count() or 1)
+    reports = run_jobs(todo, n, progress)
+    update_run(run, reports)
+    for job, rep in zip(todo, reports, strict=True):
+        outcomes[job.target_id] = _outcome(job, rep)
+    return [outcomes[j.target_id] for j in jobs]

@@ -1,0 +1,333 @@
+"""Reconstruct one target: read its frames from the log, fuse (or SfM), clean, write its folder.
+
+This is the body of one worker process of ``pbrmap reconstruct``. It reads
+only what one target needs: the colour and depth messages of the log in the
+target's mapping pass (or, without one, those whose pose sees the
+b-cylinder), and writes ``RUN/reconstructions/<id>/``: ``dense.ply``,
+``compact.ply``, ``compact.laz``, ``cloud.rrd`` and, last,
+``reconstruction.json`` (every file atomically, so a folder whose
+reconstruction.json says ``ok`` is complete).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbrcli.config import Config, config_from_dict
+from pbrcli.data import Image
+from pbrcli.errors import BadMessage
+from pbrcli.geometry.camera import CameraModel
+from pbrcli.io.atomic import write_json
+from pbrcli.io.clouds import Cloud, write_laz, write_ply
+from pbrcli.reconstruction import NotReconstructed
+from pbrcli.reconstruction.clean import BCylinder, CloudCleaner
+from pbrcli.reconstruction.frames import CameraPoses, in_windows, pair_by_stamp, sees_cylinder
+from pbrcli.reconstruction.refine import PoseRefiner
+from pbrcli.reconstruction.rgbd import TsdfIntegrator
+
+FloatArray = NDArray[np.float64]
+Progress = Callable[[str, int, int], None]
+
+#: Messages whose receive time is this close (s) to a mapping span are decoded; their header stamp decides.
+WINDOW_SLACK_S = 1.0
+
+FILES = ("dense.ply", "compact.ply", "compact.laz", "cloud.rrd")
+
+
+@dataclass(frozen=True)
+class TargetJob:
+    """Everything a worker needs for one target (plain data: it crosses a process boundary)."""
+
+    run_path: str
+    target_id: int
+    b_cylinder: dict[str, Any]
+    windows: list[tuple[float, float]]
+    log_paths: list[str]
+    color_topic: str | None
+    depth_topic: str | None
+    camera: dict[str, Any]
+    T_b_c: list[list[float]]
+    config: dict[str, Any]
+    method: str
+    recording_id: str = "pbrmap-replay"
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def out_dir(self) -> Path:
+        return Path(self.run_path) / "reconstructions" / str(self.target_id)
+
+
+@dataclass
+class Frames:
+    """The frames selected for one target, with counts of what was paired, dropped and why."""
+
+    colors: list[NDArray[np.uint8]] = field(default_factory=list)
+    depths: list[NDArray[np.float32]] = field(default_factory=list)
+    stamps: list[float] = field(default_factory=list)
+    T_w_c: FloatArray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    selection: str = "mapping_pass"
+    counts: dict[str, int] = field(default_factory=dict)
+    bad_messages: dict[str, int] = field(default_factory=dict)
+
+
+def camera_from_dict(d: Mapping[str, Any]) -> CameraModel:
+    """The camera model of run.json's ``camera`` object."""
+    return CameraModel(K=np.asarray(d["K"], dtype=float), width=int(d["width"]), height=int(d["height"]),
+                       distortion=np.asarray(d.get("distortion") or np.zeros(5), dtype=float),
+                       frame_id=str(d.get("frame_id", "")))
+
+
+def _decode(msgs: list[Any], bad: dict[str, int], what: str) -> list[Image]:
+    """Decoded images; a message that does not decode is counted in ``bad`` under "what: reason"."""
+    from pbrcli.io.messages import to_image
+
+    out = []
+    for m in msgs:
+        try:
+            out.append(to_image(m.decode(), m.msgtype))
+        except BadMessage as exc:
+            key = f"{what}: {exc.message}"
+            bad[key] = bad.get(key, 0) + 1
+    return out
+
+
+def _no_frames_reason(what: str, n_bad: int, bad: Mapping[str, int], other: int) -> str:
+    if n_bad:
+        first = next(k for k in bad if k.startswith(what))
+        return f"no usable {what} frame: {n_bad} {what} messages could not be decoded ({first.split(': ', 1)[1]})"
+    other_name = "depth" if what == "color" else "colour"
+    return f"{other} {other_name} frames but no {'colour' if what == 'color' else 'depth'} frame in the pass"
+
+
+def load_frames(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bool) -> Frames:
+    """Read, decode, pair and pose the target's frames (see the module text)."""
+    from pbrcli.io.logs import open_log
+
+    rc = cfg.reconstruction
+    cyl = BCylinder.from_dict(job.b_cylinder)
+    poses = np.load(Path(job.run_path) / "poses.npy", allow_pickle=False)
+    cam_poses = CameraPoses(poses, np.asarray(job.T_b_c, dtype=float), cfg.poses.max_gap_s)
+    if job.color_topic is None:
+        raise NotReconstructed("the log has no colour image topic")
+    if need_depth and job.depth_topic is None:
+        raise NotReconstructed("the log has no depth image topic (try --method sfm)")
+    topics = [job.color_topic] + ([job.depth_topic] if need_depth and job.depth_topic else [])
+    use_windows = bool(job.windows)
+
+    def wanted(log_time: float) -> bool:
+        if use_windows:
+            return any(a - WINDOW_SLACK_S <= log_time <= b + WINDOW_SLACK_S for a, b in job.windows)
+        T = cam_poses.at(log_time)
+        return T is not None and bool(sees_cylinder(T[None], camera, cyl, rc.depth_min, rc.depth_max)[0])
+
+    raw: dict[str, list[Any]] = {t: [] for t in topics}
+    with open_log(job.log_paths) as log:
+        for m in log.messages(topics):
+            if wanted(m.log_time):
+                raw[m.topic].append(m)
+    counts: dict[str, int] = {}
+    bad: dict[str, int] = {}
+    colors = _decode(raw[job.color_topic], bad, "color")
+    depths = _decode(raw[job.depth_topic], bad, "depth") if need_depth and job.depth_topic else []
+    if use_windows:
+        colors = [c for c in colors if in_windows(np.array([c.t]), job.windows)[0]]
+        depths = [d for d in depths if in_windows(np.array([d.t]), job.windows)[0]]
+    counts["color_frames"], counts["depth_frames"] = len(colors), len(depths)
+    n_bad = {w: sum(v for k, v in bad.items() if k.startswith(w)) for w in ("color", "depth")}
+    counts["bad_color_messages"], counts["bad_depth_messages"] = n_bad["color"], n_bad["depth"]
+    if not colors and (depths or n_bad["color"]):
+        raise NotReconstructed(_no_frames_reason("color", n_bad["color"], bad, len(depths)))
+    if need_depth:
+        if colors and not depths:
+            raise NotReconstructed(_no_frames_reason("depth", n_bad["depth"], bad, len(colors)))
+        pairing = pair_by_stamp(np.array([c.t for c in colors]), np.array([d.t for d in depths]),
+                                rc.color_depth_max_dt)
+        counts["paired"] = len(pairing)
+        counts["unpaired_color"], counts["unpaired_depth"] = pairing.unpaired_color, pairing.unpaired_depth
+        if len(pairing) == 0 and colors:
+            raise NotReconstructed(
+                f"no depth frame within {rc.color_depth_max_dt} s of a colour frame "
+                f"({len(colors)} colour, {len(depths)} depth)")
+        pairs: list[tuple[Image, Image | None]] = [
+            (colors[i], depths[j]) for i, j in zip(pairing.color_index, pairing.depth_index, strict=True)]
+    else:
+        pairs = [(c, None) for c in colors]
+    out = Frames(selection="mapping_pass" if use_windows else "visibility", counts=counts, bad_messages=bad)
+    poses_list = []
+    for c, d in pairs:
+        t = d.t if d is not None else c.t
+        if (c.width, c.height) != (camera.width, camera.height) or (
+                d is not None and (d.width, d.height) != (camera.width, camera.height)):
+            counts["wrong_size"] = counts.get("wrong_size", 0) + 1
+            continue
+        T = cam_poses.at(t)
+        if T is None:
+            counts["no_pose"] = counts.get("no_pose", 0) + 1
+            continue
+        if not use_windows and not sees_cylinder(T[None], camera, cyl, rc.depth_min, rc.depth_max)[0]:
+            counts["not_seeing_target"] = counts.get("not_seeing_target", 0) + 1
+            continue
+        if d is not None:
+            dp = np.asarray(d.pixels, dtype=np.float32)
+            ok = np.isfinite(dp) & (dp >= rc.depth_min) & (dp <= rc.depth_max)
+            if not ok.any():
+                counts["depth_all_invalid"] = counts.get("depth_all_invalid", 0) + 1
+                continue
+            out.depths.append(dp)
+        out.colors.append(np.asarray(c.pixels, dtype=np.uint8))
+        out.stamps.append(float(t))
+        poses_list.append(T)
+    out.T_w_c = np.asarray(poses_list, dtype=float).reshape(-1, 4, 4)
+    counts["used"] = len(out.colors)
+    return out
+
+
+def fuse_rgbd(frames: Frames, camera: CameraModel, cfg: Config, progress: Progress,
+              report: dict[str, Any]) -> Cloud:
+    """Refine the poses (when configured) and fuse the frames into a TSDF; the extracted surface."""
+    rc = cfg.reconstruction
+    T = frames.T_w_c
+    t0 = time.perf_counter()
+    if rc.refine_poses:
+        progress("refine", 0, 1)
+        res = PoseRefiner(camera, rc.depth_min, rc.depth_max).step(frames.colors, frames.depths, T)
+        T = res.T_w_c
+        report["pose_corrections"] = {
+            **res.summary(),
+            "per_frame": [{"t": t, "translation_m": float(a), "rotation_deg": float(b)}
+                          for t, a, b in zip(frames.stamps, res.translation_correction,
+                                             res.rotation_correction_deg, strict=True)]}
+        progress("refine", 1, 1)
+    else:
+        report["pose_corrections"] = None
+    t1 = time.perf_counter()
+    tsdf = TsdfIntegrator(camera, rc.voxel_size, rc.sdf_trunc_voxels, rc.depth_min, rc.depth_max)
+    n = len(frames.colors)
+    for k in range(n):
+        tsdf.step(frames.colors[k], frames.depths[k], T[k])
+        progress("integrate", k + 1, n)
+    cloud = tsdf.extract()
+    t2 = time.perf_counter()
+    report["timings_s"].update({"refine": t1 - t0, "integrate": t2 - t1})
+    report["integration_fps"] = n / (t2 - t1) if t2 > t1 else None
+    return cloud
+
+
+def write_rrd(path: Path, target_id: int, dense: Cloud, compact: Cloud, cylinder: BCylinder,
+              recording_id: str) -> None:
+    """The target's clouds as a Rerun recording (static entities under ``world/targets/<id>/``).
+
+    The recording id is the replay's, so that ``rerun RUN/recording.rrd
+    RUN/reconstructions/*/cloud.rrd`` shows the clouds in the replay's scene.
+    """
+    import uuid
+
+    import rerun as rr
+
+    from pbrcli.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        rid = str(uuid.uuid5(uuid.NAMESPACE_URL, f"pbrmap:{recording_id}"))
+        rec = rr.RecordingStream("pbrmap", recording_id=rid, send_properties=False)
+        rec.set_log_time_enabled(False)
+        rec.set_log_tick_enabled(False)
+        rec.save(tmp)
+        base = f"world/targets/{int(target_id)}/reconstruction"
+        rec.log(f"{base}/dense", rr.Points3D(dense.points, colors=dense.colors, radii=0.005), static=True)
+        rec.log(f"{base}/compact", rr.Points3D(compact.points, colors=compact.colors, radii=0.02), static=True)
+        rec.flush()
+        rec.disconnect()
+
+
+def _failed(job: TargetJob, report: dict[str, Any], reason: str) -> dict[str, Any]:
+    report.update(status="failed", reason=reason)
+    write_json(job.out_dir / "reconstruction.json", report)
+    return report
+
+
+def reconstruct_target(job: TargetJob, progress: Progress | None = None) -> dict[str, Any]:
+    """Reconstruct one target; returns (and writes) its reconstruction.json content.
+
+    A target that cannot be reconstructed gets ``status: failed`` with the
+    reason; any other error propagates (it is a bug or a broken RUN).
+    """
+    cfg = config_from_dict(job.config)
+    rc = cfg.reconstruction
+    prog: Progress = progress or (lambda stage, done, total: None)
+    camera = camera_from_dict(job.camera)
+    cylinder = BCylinder.from_dict(job.b_cylinder)
+    report: dict[str, Any] = {
+        "format_version": 1, "target": job.target_id, "method": job.method, "status": "running",
+        "voxel_size": rc.voxel_size, "compact_voxel": rc.compact_voxel, "crop_margin": rc.crop_margin,
+        "refine_poses": rc.refine_poses if job.method == "rgbd" else None,
+        "b_cylinder": job.b_cylinder, "mapping_windows": [[a, b if np.isfinite(b) else None] for a, b in job.windows],
+        "timings_s": {},
+    }
+    t0 = time.perf_counter()
+    prog("read", 0, 1)
+    try:
+        frames = load_frames(job, cfg, camera, need_depth=job.method == "rgbd")
+    except NotReconstructed as exc:
+        return _failed(job, report, exc.message)
+    report["timings_s"]["read"] = time.perf_counter() - t0
+    report.update(selection=frames.selection, frames=frames.counts, bad_messages=frames.bad_messages,
+                  frames_used=len(frames.colors),
+                  frame_stamps=[frames.stamps[0], frames.stamps[-1]] if frames.stamps else None)
+    prog("read", 1, 1)
+    if len(frames.colors) < rc.min_frames:
+        return _failed(job, report, f"too few usable frames: {len(frames.colors)} < reconstruction.min_frames "
+                                    f"= {rc.min_frames}")
+    try:
+        if job.method == "rgbd":
+            fused = fuse_rgbd(frames, camera, cfg, prog, report)
+        else:
+            from pbrcli.reconstruction.sfm import reconstruct_sfm
+
+            fused = reconstruct_sfm(frames.colors, frames.T_w_c, camera, cfg, prog, report)
+    except NotReconstructed as exc:
+        return _failed(job, report, exc.message)
+    if len(fused) == 0:
+        return _failed(job, report, "the fusion produced no surface (depth never agreed between frames)")
+    t1 = time.perf_counter()
+    prog("clean", 0, 1)
+    res = CloudCleaner(rc.crop_margin, rc.outlier_neighbours, rc.outlier_std_ratio, rc.compact_voxel).step(
+        fused, cylinder)
+    report["timings_s"]["clean"] = time.perf_counter() - t1
+    report["points"] = {"fused": res.n_fused, "cropped": res.n_cropped, "outliers": res.n_outliers,
+                        "dense": len(res.dense), "compact": len(res.compact)}
+    if len(res.dense) == 0:
+        return _failed(job, report, "no reconstructed point inside the b-cylinder (the pass did not see it?)")
+    lo, hi = res.dense.bounds()
+    report["bounds"] = {"min": lo, "max": hi}
+    t2 = time.perf_counter()
+    out = job.out_dir
+    write_ply(out / "dense.ply", res.dense)
+    write_ply(out / "compact.ply", res.compact)
+    write_laz(out / "compact.laz", res.compact)
+    write_rrd(out / "cloud.rrd", job.target_id, res.dense, res.compact, cylinder, job.recording_id)
+    report["timings_s"]["write"] = time.perf_counter() - t2
+    report["timings_s"]["total"] = time.perf_counter() - t0
+    report["files"] = list(FILES)
+    report.update(status="ok", reason=None)
+    write_json(out / "reconstruction.json", report)
+    prog("done", 1, 1)
+    return report
+
+
+def is_complete(out_dir: Path) -> bool:
+    """True when ``out_dir`` holds a reconstruction.json with status ok and every file it lists."""
+    import json
+
+    p = out_dir / "reconstruction.json"
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return bool(data.get("status") == "ok" and all((out_dir / f).is_file() for f in data.get("files", FILES)))

@@ -1,0 +1,217 @@
+"""``pbrmap reconstruct`` end to end: a synthetic log and RUN folder, parallel workers, bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pbrcli.cli import main
+from pbrcli.config import Config, config_to_toml
+from pbrcli.data import Image, PoseStamped
+from pbrcli.geometry.camera import CameraModel
+from pbrcli.geometry.se3 import invert, make_transform, matrix_to_quat
+from pbrcli.io.atomic import write_json
+from pbrcli.io.clouds import read_laz, read_ply
+from pbrcli.reconstruction.run import reconstruct_run
+from pbrcli.reconstruction.synthetic import (
+    Renderer,
+    circle_poses,
+    make_scene,
+    perturb,
+    smooth_pose_error,
+)
+
+W, H = 160, 120
+RATE = 5.0  # frames per second
+
+
+def make_run(tmp: Path, *, depth_encoding: str | None = None, with_depth: bool = True,
+             depth_offset: float = 0.0, n_per_circle: int = 10, events: bool = True,
+             second_target: bool = True, size: tuple[int, int] = (W, H)) -> Path:
+    """A ROS 1 bag of one mapping pass around a synthetic rock, and the RUN folder replay would write."""
+    from pbrcli.io.writer import LogWriter
+
+    cfg = Config()
+    scene = make_scene(np.random.default_rng(0))
+    cam = CameraModel.from_fov(size[0], size[1], 70)
+    T_b_c = make_transform(cfg.camera.extrinsic_translation, cfg.camera.extrinsic_quaternion)
+    truth = circle_poses(np.zeros(2), 2.1, (1.2, 2.0), n_per_circle, 0.3)
+    logged = perturb(truth, smooth_pose_error(len(truth), np.random.default_rng(1), 0.1, 0.3))
+    renderer = Renderer(scene, cam)
+    t0 = 100.0
+    stamps = t0 + np.arange(len(truth)) / RATE
+    log = tmp / "flight.bag"
+    pose_rows = []
+    with LogWriter(log, "ros1") as w:
+        w.write_camera_info("/camera/color/camera_info", t0, cam)
+        # Poses at 4x the frame rate, interpolated between frames (the body pose is T_w_c @ T_c_b).
+        for k in range(len(truth) - 1):
+            for a in np.linspace(0, 1, 4, endpoint=False):
+                from pbrcli.geometry.interpolate import slerp
+
+                T0, T1 = logged[k] @ invert(T_b_c), logged[k + 1] @ invert(T_b_c)
+                q = slerp(matrix_to_quat(T0[:3, :3]), matrix_to_quat(T1[:3, :3]), a)
+                p = (1 - a) * T0[:3, 3] + a * T1[:3, 3]
+                t = stamps[k] + a / RATE
+                w.write_pose("/mavros/local_position/pose", PoseStamped(t, p, q, "map"))
+                pose_rows.append([t, *p, *q])
+        Tl = logged[-1] @ invert(T_b_c)
+        w.write_pose("/mavros/local_position/pose", PoseStamped(stamps[-1], Tl[:3, 3], matrix_to_quat(Tl[:3, :3])))
+        pose_rows.append([stamps[-1], *Tl[:3, 3], *matrix_to_quat(Tl[:3, :3])])
+        for k, T in enumerate(truth):
+            c, d = renderer.render(T)
+            w.write_image("/camera/color/image_raw", Image(stamps[k], c, False, "camera"))
+            if with_depth:
+                dimg = Image(stamps[k] + depth_offset, d, True, "camera")
+                w.write_image("/camera/depth/image_raw", dimg, encoding=depth_encoding or "32FC1")
+    run = tmp / "RUN"
+    run.mkdir()
+    np.save(run / "poses.npy", np.asarray(pose_rows, dtype=np.float64))
+    (run / "config.toml").write_text(config_to_toml(cfg))
+    roles = {"pose": "/mavros/local_position/pose", "camera_info": "/camera/color/camera_info",
+             "color": "/camera/color/image_raw", "depth": "/camera/depth/image_raw" if with_depth else None}
+    write_json(run / "run.json", {
+        "format_version": 1, "log": {"paths": [str(log)], "storage": "ros1"}, "roles": roles,
+        "camera": {"K": cam.K.tolist(), "distortion": [0.0] * 5, "width": size[0], "height": size[1], "frame_id": "camera"},
+        "T_b_c": T_b_c.tolist(), "T_b_c_source": "config", "start": t0, "end": float(stamps[-1])})
+    bcyl = {"centre": [0.0, 0.0], "z_min": 0.0, "z_max": 0.9, "radius": 0.65}
+    targets = [{"id": 1, "state": "converged", "states": [{"t": t0 - 5, "state": "converged"}],
+                "b_cylinder": bcyl, "points_file": "points/1.npy"}]
+    if second_target:  # converged far away: no frame sees it
+        targets.append({"id": 2, "state": "converged", "states": [], "points_file": "points/2.npy",
+                        "b_cylinder": {"centre": [50.0, 50.0], "z_min": 0.0, "z_max": 1.0, "radius": 0.5}})
+    targets.append({"id": 3, "state": "tracking", "states": [], "b_cylinder": None})
+    write_json(run / "targets.json", {"format_version": 1, "targets": targets})
+    ev = []
+    if events:
+        ev = [{"t": t0 - 5, "kind": "motion", "from": "estimation", "to": "mapping", "target": 1, "reason": "converged"},
+              {"t": float(stamps[-1]) + 0.1, "kind": "motion", "from": "mapping", "to": "search", "target": None,
+               "reason": "mapping done"}]
+    (run / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in ev))
+    (run / "points").mkdir()
+    return run
+
+
+@pytest.fixture(scope="module")
+def good_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return make_run(tmp_path_factory.mktemp("good"))
+
+
+def test_reconstruct_run_end_to_end(good_run: Path) -> None:
+    cfg = Config()
+    outcomes = reconstruct_run(good_run, cfg, n_jobs=2, progress=False)
+    by_id = {o.target_id: o for o in outcomes}
+    assert set(by_id) == {1, 2}  # the tracking target is not considered
+    assert by_id[1].status == "ok", by_id[1].reason
+    assert by_id[2].status == "failed" and "too few usable frames: 0" in (by_id[2].reason or "")
+    out = good_run / "reconstructions" / "1"
+    rep = json.loads((out / "reconstruction.json").read_text())
+    assert rep["status"] == "ok" and rep["method"] == "rgbd" and rep["selection"] == "mapping_pass"
+    assert rep["frames"]["paired"] == 20 and rep["frames"]["unpaired_color"] == 0
+    assert rep["frames_used"] == 20
+    assert len(rep["pose_corrections"]["per_frame"]) == 20
+    assert rep["pose_corrections"]["translation_max_m"] > 0.0
+    dense, compact, laz = read_ply(out / "dense.ply"), read_ply(out / "compact.ply"), read_laz(out / "compact.laz")
+    assert len(dense) == rep["points"]["dense"] > 5000
+    assert len(compact) == len(laz) == rep["points"]["compact"] > 200
+    assert np.abs(laz.points - compact.points).max() < 1e-4
+    # Cropped to the enlarged b-cylinder, and the terrain around the base is kept.
+    r = np.hypot(dense.points[:, 0], dense.points[:, 1])
+    assert r.max() <= 0.65 + 0.5 + 1e-6
+    assert np.sum(np.abs(dense.points[:, 2]) < 0.02) > 1000
+    assert (out / "cloud.rrd").stat().st_size > 1000
+    # The RUN: points replaced by the compact cloud, state mapped, event added.
+    pts = np.load(good_run / "points" / "1.npy")
+    assert pts.dtype == np.float32 and pts.shape == (len(compact), 3)
+    targets = {t["id"]: t for t in json.loads((good_run / "targets.json").read_text())["targets"]}
+    assert targets[1]["state"] == "mapped" and targets[1]["states"][-1]["state"] == "mapped"
+    assert targets[2]["state"] == "converged"
+    events = [json.loads(x) for x in (good_run / "events.jsonl").read_text().splitlines()]
+    assert [e["kind"] for e in events] == ["motion", "target_state", "motion"]
+    assert events[1]["to"] == "mapped" and events[1]["id"] == 1
+    failed = json.loads((good_run / "reconstructions" / "2" / "reconstruction.json").read_text())
+    assert failed["status"] == "failed" and failed["reason"]
+    assert not list(good_run.rglob("*.tmp-pbrmap"))
+
+    # A second run skips the complete target and retries the failed one.
+    again = {o.target_id: o for o in reconstruct_run(good_run, cfg, n_jobs=1, progress=False)}
+    assert again[1].status == "skipped" and again[2].status == "failed"
+
+
+def test_cli_exit_status_and_summary(good_run: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["reconstruct", str(good_run), "--quiet", "-j", "1"])
+    assert exc.value.code == 1
+    out = capsys.readouterr().out
+    assert "target 1: skipped" in out and "target 2: NOT reconstructed: too few usable frames" in out
+    main(["reconstruct", str(good_run), "--quiet", "--target", "1", "--force", "-j", "1",
+          "--set", "reconstruction.refine_poses=false"])
+    out = capsys.readouterr().out
+    assert "target 1: ok" in out and "1 of 1 targets reconstructed" in out
+    rep = json.loads((good_run / "reconstructions" / "1" / "reconstruction.json").read_text())
+    assert rep["pose_corrections"] is None
+
+
+def test_cli_not_a_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["reconstruct", str(tmp_path / "nothing")])
+    assert exc.value.code == 1
+    err = capsys.readouterr().err
+    assert "nothing" in err and "Traceback" not in err
+
+
+def test_without_motion_events_frames_are_chosen_by_visibility(tmp_path: Path) -> None:
+    run = make_run(tmp_path, events=False, second_target=False, n_per_circle=6)
+    (o,) = reconstruct_run(run, Config(), n_jobs=1, progress=False)
+    assert o.status == "ok", o.reason
+    rep = json.loads((run / "reconstructions" / "1" / "reconstruction.json").read_text())
+    assert rep["selection"] == "visibility" and rep["frames_used"] == 12
+
+
+@pytest.mark.parametrize("kind", ["no_depth_match", "unknown_encoding", "few_frames", "no_depth_topic"])
+def test_bad_input_is_reported_not_raised(tmp_path: Path, kind: str) -> None:
+    kw: dict[str, object] = {"second_target": False, "n_per_circle": 3}
+    if kind == "no_depth_match":
+        kw["depth_offset"] = 0.1  # every depth stamp 0.1 s from its colour frame
+    elif kind == "unknown_encoding":
+        kw["depth_encoding"] = "16UC1"
+    elif kind == "no_depth_topic":
+        kw["with_depth"] = False
+    run = make_run(tmp_path, **kw)  # type: ignore[arg-type]
+    if kind == "unknown_encoding":
+        _rewrite_encoding(run, "16UC1", "64FC1")
+    cfg = Config()
+    if kind == "few_frames":
+        from pbrcli.config import load_config
+
+        cfg = load_config(None, ["reconstruction.min_frames=10"])
+    (o,) = reconstruct_run(run, cfg, n_jobs=1, progress=False)
+    assert o.status == "failed"
+    expected = {"no_depth_match": "no depth frame within 0.02 s", "unknown_encoding": "could not be decoded",
+                "few_frames": "too few usable frames: 6 < reconstruction.min_frames = 10",
+                "no_depth_topic": "no depth image topic"}[kind]
+    assert expected in (o.reason or ""), o.reason
+    rep = json.loads((run / "reconstructions" / "1" / "reconstruction.json").read_text())
+    assert rep["status"] == "failed" and expected in rep["reason"]
+    assert not (run / "reconstructions" / "1" / "dense.ply").exists()
+
+
+def _rewrite_encoding(run: Path, old: str, new: str) -> None:
+    """Patch the depth encoding string in the bag in place (same length, so the bag stays valid)."""
+    log = Path(json.loads((run / "run.json").read_text())["log"]["paths"][0])
+    raw = log.read_bytes()
+    assert len(old) == len(new)
+    log.write_bytes(raw.replace(old.encode(), new.encode()))
+
+
+def test_sfm_method_on_a_log_without_depth(tmp_path: Path) -> None:
+    run = make_run(tmp_path, with_depth=False, second_target=False, n_per_circle=8, size=(320, 240))
+    (o,) = reconstruct_run(run, Config(), method="sfm", n_jobs=1, progress=False)
+    assert o.status == "ok", o.reason
+    rep = json.loads((run / "reconstructions" / "1" / "reconstruction.json").read_text())
+    assert rep["method"] == "sfm" and rep["sfm"]["route"] == "known_poses"
+    assert rep["points"]["dense"] > 50
+    assert read_laz(run / "reconstructions" / "1" / "compact.laz").points.shape[0] == rep["points"]["compact"]
