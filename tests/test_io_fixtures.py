@@ -45,11 +45,11 @@ def depth_frame(i: int) -> np.ndarray:
 
 def write_flight(path: Path, fmt: str, n: int = 5, *, family: str = "darknet", vision_layout: str | None = None,
                  compressed: bool = False, color_encoding: str | None = None, depth_encoding: str | None = None,
-                 det_topic: str = DETS) -> Path:
+                 det_topic: str = DETS, compression: str | None = None) -> Path:
     """A short flight: pose at 2n, colour/depth/info/detections at n frames, GPS, /tf_static, a set-point."""
     sfx = SUFFIX[fmt]
     out = Path(str(path) + sfx) if sfx and not str(path).endswith(sfx) else Path(path)
-    with LogWriter(out, fmt, vision_layout=vision_layout) as w:
+    with LogWriter(out, fmt, vision_layout=vision_layout, compression=compression) as w:
         w.write_tf_static(TF_STATIC, [
             Transform(T0, "base_link", "camera_link", np.array([0.1, 0.0, -0.01]), np.array([0, 0.5, 0, 0.8660254])),
             Transform(T0, "camera_link", "camera_color_optical_frame", np.zeros(3), np.array([-0.5, 0.5, -0.5, 0.5])),

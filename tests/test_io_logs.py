@@ -278,3 +278,21 @@ def test_plain_mcap_without_summary_and_with_an_undecodable_encoding(tmp_path: P
         with pytest.raises(LogError, match="protobuf"):
             msgs[2].decode()
         assert msgs[3].decode() == {"k": 2}
+
+
+@pytest.mark.parametrize(("fmt", "compression"), [("ros1", "bz2"), ("ros1", "lz4"), ("ros2-mcap", "zstd"),
+                                                  ("mcap", "zstd"), ("ros2-sqlite3", "zstd")])
+def test_compressed_logs_round_trip(tmp_path: Path, fmt: str, compression: str) -> None:
+    path = write_flight(tmp_path / "z", fmt, n=3, compression=compression)
+    data = b"".join(f.read_bytes() for f in ([path] if path.is_file() else sorted(path.iterdir())))
+    marker = {"ros1": f"compression={compression}".encode(), "ros2-sqlite3": b"compression_mode: message"}
+    assert marker.get(fmt, b"zstd") in data
+    with open_log(path) as log:
+        assert {n: t.count for n, t in log.topics.items()} == flight_counts(3)
+        times = [m.log_time for m in log.messages()]
+        colours = [conv.to_image(m.decode(), m.msgtype) for m in log.messages([COLOR])]
+    assert times == sorted(times)
+    for i, c in enumerate(colours):
+        np.testing.assert_array_equal(c.pixels, colour_frame(i))
+    with pytest.raises(ValueError, match="not available"):
+        LogWriter(tmp_path / "bad.bag", "ros1", compression="zstd")

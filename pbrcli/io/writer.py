@@ -52,11 +52,19 @@ class LogWriter:
     fmt : "ros1", "ros2-sqlite3", "ros2-mcap" or "mcap" (a bare ROS 2 profile MCAP file).
     vision_layout : the vision_msgs layout to write ("noetic" for ROS 1 and
         "humble" for ROS 2 by default; "foxy" and "galactic" for tests of old logs).
+    compression : None (default), or "bz2" / "lz4" chunks for ROS 1, "zstd" for
+        ROS 2 (MCAP: zstd chunks; sqlite3: each message compressed, as rosbag2's
+        message mode does).
     """
 
-    def __init__(self, path: str | Path, fmt: str, vision_layout: str | None = None) -> None:
+    def __init__(self, path: str | Path, fmt: str, vision_layout: str | None = None,
+                 compression: str | None = None) -> None:
         if fmt not in FORMATS:
             raise ValueError(f"unknown log format {fmt!r}; expected one of {FORMATS}")
+        allowed = ("bz2", "lz4") if fmt == "ros1" else ("zstd",)
+        if compression is not None and compression not in allowed:
+            raise ValueError(f"compression {compression!r} is not available for {fmt} (use one of {allowed})")
+        self.compression = compression
         self.path = Path(path)
         self.fmt = fmt
         self.ros1 = fmt == "ros1"
@@ -87,17 +95,23 @@ class LogWriter:
         from rosbags.rosbag1 import Writer as Writer1
         from rosbags.rosbag2 import StoragePlugin
         from rosbags.rosbag2 import Writer as Writer2
+        from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
         self._tmp = self._stack.enter_context(atomic_path(self.path))
         self._tmp.unlink()  # rosbags refuses to write over an existing path
         if self.ros1:
             self._writer = Writer1(self._tmp)
+            if self.compression:
+                self._writer.set_compression(Writer1.CompressionFormat[self.compression.upper()])
         else:
             # rosbags names the storage file after its folder: stage the bag as
             # <tmp>/<final name>/ so that file (and metadata.yaml) carry the final name.
             self._tmp.mkdir()
             plugin = StoragePlugin.SQLITE3 if self.fmt == "ros2-sqlite3" else StoragePlugin.MCAP
             self._writer = Writer2(self._tmp / self.path.name, version=9, storage_plugin=plugin)
+            if self.compression:
+                mode = CompressionMode.MESSAGE if self.fmt == "ros2-sqlite3" else CompressionMode.STORAGE
+                self._writer.set_compression(mode, CompressionFormat.ZSTD)
         self._writer.open()
 
     def close(self) -> None:
