@@ -137,6 +137,8 @@ class MotionConfig:
                                   "has been flown within follow_tolerance", 0.0, 1.0, lo_open=True)
     replay_time_budget: float = _p(1.5, "replay: an estimation or mapping phase ends at the latest after this "
                                    "multiple of its planned duration", 1.0, 100.0)
+    coverage_max_range: float = _p(8.0, "coverage check: a view sees the b-cylinder only this far "
+                                   "(as reconstruction.depth_max)", 0.0, 1000.0, "m", lo_open=True)
     follow_tolerance: float = _p(2.0, "a planned path point counts as flown within this distance", 0.0, 100.0, "m", lo_open=True)
 
 

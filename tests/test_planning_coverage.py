@@ -32,6 +32,11 @@ def test_one_view_sees_the_band_on_the_near_surface() -> None:
     assert not seen_by_views(line * [-1, 1, 1], -normals, view, D, B, H).any()
     # Looking away (yaw 0), nothing is seen.
     assert not seen_by_views(line, normals, view * [1, 1, 1, 0], D, B, H).any()
+    # Within range: the farthest seen point (z = 0) is 1.5 / cos 65 = 3.55 m away.
+    assert np.array_equal(seen_by_views(line, normals, view, D, B, H, max_range=3.6), seen)
+    ranged = seen_by_views(line, normals, view, D, B, H, max_range=3.0)
+    dist = np.hypot(1.5, z - heights)
+    assert np.array_equal(ranged, seen & (dist <= 3.0)) and ranged.sum() < seen.sum()
 
 
 def test_facing_limit_of_one_view() -> None:

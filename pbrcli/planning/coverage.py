@@ -10,7 +10,10 @@ when
 - its depression angle from ``p``, ``atan2(p_z - q_z, |p_xy - q_xy|)``, is
   within ``[delta - beta/2, delta + beta/2]``;
 - its bearing from ``p`` is within half the horizontal field of view of
-  ``psi``.
+  ``psi``;
+- it lies within ``max_range`` of ``p`` (mapping plans: the configured
+  ``coverage_max_range``, 8 m like the reconstruction's depth limit, so that
+  a distant glimpse during the approach does not count).
 
 The side surface and its lowest 30 cm (where the base contact is) are
 sampled on a regular grid (azimuth x height); coverage is the fraction of
@@ -60,13 +63,14 @@ def side_grid(cyl: BCylinder, z_lo: float, z_hi: float, n_azimuth: int, spacing:
 
 
 def seen_by_views(points: FloatArray, normals: FloatArray, views: FloatArray, depression: float, beta: float,
-                  hfov: float, chunk: int = 64) -> NDArray[np.bool_]:
+                  hfov: float, max_range: float | None = None, chunk: int = 64) -> NDArray[np.bool_]:
     """Which of the (P, 3) points lie inside the scanning band of at least one of the (V, 4) views.
 
     The angle tests are done on tangents and cosines (no arctangent): a
     depression ``phi`` is in ``[lo, hi]`` iff ``horiz tan(lo) <= dz <= horiz
     tan(hi)``, and a bearing is within ``h`` of the yaw iff the unit
-    direction's dot product with the yaw's is at least ``cos(h)``.
+    direction's dot product with the yaw's is at least ``cos(h)``. With
+    ``max_range`` (m), a point farther than that from the camera is not seen.
     """
     seen = np.zeros(len(points), dtype=bool)
     # Depressions beyond +-90 deg do not exist: clamp the band so the tangent test stays valid.
@@ -83,20 +87,26 @@ def seen_by_views(points: FloatArray, normals: FloatArray, views: FloatArray, de
         horiz = np.hypot(dx, dy)
         band = (dz >= horiz * tan_lo) & (dz <= horiz * tan_hi)
         ahead = -(dx * np.cos(v[None, :, 3]) + dy * np.sin(v[None, :, 3])) >= cos_h * horiz
-        seen |= np.any(facing & band & ahead, axis=1)
+        ok = facing & band & ahead
+        if max_range is not None:
+            ok &= dx * dx + dy * dy + dz * dz <= max_range * max_range
+        seen |= np.any(ok, axis=1)
     return seen
 
 
 def coverage(cyl: BCylinder, views: ArrayLike, depression: float, beta: float, hfov: float,
-             base_height: float = 0.3, n_azimuth: int = 72, spacing: float = 0.1) -> Coverage:
+             base_height: float = 0.3, n_azimuth: int = 72, spacing: float = 0.1,
+             max_range: float | None = None) -> Coverage:
     """Side and base coverage of ``cyl`` by (V, 4) views x, y, z (m), yaw (rad); angles in rad.
 
-    The grid has ``n_azimuth`` azimuths and heights every ``spacing`` m.
+    The grid has ``n_azimuth`` azimuths and heights every ``spacing`` m;
+    ``max_range`` (m) limits how far a view sees (the depth a reconstruction
+    integrates), None for no limit.
     """
     v = np.asarray(views, dtype=float).reshape(-1, 4)
     pts, nrm = side_grid(cyl, cyl.z_min, cyl.z_max, n_azimuth, spacing)
-    side = seen_by_views(pts, nrm, v, depression, beta, hfov)
+    side = seen_by_views(pts, nrm, v, depression, beta, hfov, max_range)
     top = min(cyl.z_min + base_height, cyl.z_max)
     bpts, bnrm = side_grid(cyl, cyl.z_min, top, n_azimuth, spacing / 4.0)
-    base = seen_by_views(bpts, bnrm, v, depression, beta, hfov)
+    base = seen_by_views(bpts, bnrm, v, depression, beta, hfov, max_range)
     return Coverage(float(side.mean()), float(base.mean()), float(base_height), int(len(v)))

@@ -137,7 +137,7 @@ def plan_mapping(cyl: BCylinder, uav_position: ArrayLike, cfg: MotionConfig, hfo
     t = np.append(np.arange(0.0, traj.duration, VIEW_INTERVAL), traj.duration)
     pos, _, _, yaw = traj.sample(t)
     cov = coverage(cyl, np.column_stack([pos, yaw]), math.radians(cfg.mapping_depression_deg),
-                   math.radians(cfg.beta_deg), hfov)
+                   math.radians(cfg.beta_deg), hfov, max_range=cfg.coverage_max_range)
     centre = cyl.centre_3d
     return Plan("mapping", kp, traj, target_id=target_id, centre=centre, b_cylinder=cyl, coverage=cov,
                 t_start=t_start, n_circles=len(circles))
