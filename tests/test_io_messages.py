@@ -10,6 +10,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from test_io_fixtures import (
     CAMERA,
     COLOR,
@@ -312,3 +314,29 @@ def test_writer_builds_messages_with_defaults() -> None:
     img = Image(1.0, colour_frame(0))
     det = Detections(1.0, BOXES, np.array([0.5, 0.6]))
     assert img.width == 64 and len(det) == 2 and PoseStamped(0.0, np.zeros(3), np.zeros(4)).t == 0.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(h=st.integers(1, 9), w=st.integers(1, 9), pad=st.integers(0, 9), big=st.booleans(),
+       enc=st.sampled_from(["rgb8", "bgr8", "rgba8", "bgra8", "mono8", "16UC1", "32FC1"]), seed=st.integers(0, 99))
+def test_raw_images_round_trip_any_size_padding_endianness(h: int, w: int, pad: int, big: bool, enc: str,
+                                                           seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    if enc in ("16UC1", "32FC1"):
+        mm = rng.integers(0, 65535, (h, w)).astype(np.uint16)
+        pix = mm if enc == "16UC1" else (mm / 1000.0).astype(np.float32)
+        img = conv.to_image(raw_image(enc, pix, pad=pad, big=big), "sensor_msgs/msg/Image")
+        assert img.is_depth and img.pixels.dtype == np.float32
+        np.testing.assert_allclose(img.pixels, mm.astype(np.float32) * np.float32(0.001), rtol=1e-6)
+        return
+    channels = {"mono8": 1, "rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4}[enc]
+    pix = rng.integers(0, 256, (h, w, channels) if channels > 1 else (h, w)).astype(np.uint8)
+    img = conv.to_image(raw_image(enc, pix, pad=pad), "sensor_msgs/msg/Image")
+    assert img.pixels.shape == (h, w, 3) and img.pixels.dtype == np.uint8
+    if channels == 1:
+        want = np.repeat(pix[:, :, None], 3, axis=2)
+    elif enc.startswith("bgr"):
+        want = pix[:, :, 2::-1]
+    else:
+        want = pix[:, :, :3]
+    np.testing.assert_array_equal(img.pixels, want)
