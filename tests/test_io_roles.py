@@ -70,6 +70,12 @@ def test_images_depth_and_camera_info() -> None:
     only_depth_info = topics(("/cam/rgb/image_raw", "sensor_msgs/msg/Image", 3), ("/cam/depth/camera_info", "sensor_msgs/msg/CameraInfo", 3))
     assert find_roles(only_depth_info).camera_info == "/cam/depth/camera_info"  # better than none
     assert find_roles(topics(("/cam/depth/image", "sensor_msgs/msg/Image", 3))).color is None
+    # image_transport's last level does not hide the camera namespace
+    compressed = topics(("/r200/rgb/image_raw/compressed", "sensor_msgs/msg/CompressedImage", 3),
+                        ("/r200/camera_info", "sensor_msgs/msg/CameraInfo", 3),
+                        ("/r200/rgb/camera_info", "sensor_msgs/msg/CameraInfo", 3))
+    roles = find_roles(compressed)
+    assert roles.camera_info == "/r200/rgb/camera_info" and "beside the colour topic" in roles.reasons["camera_info"]
 
 
 def test_unknown_or_undecodable_detection_types_are_not_taken() -> None:

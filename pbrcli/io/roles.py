@@ -131,8 +131,15 @@ def _choose(role: str, topics: Mapping[str, TopicInfo], rank: Callable[[TopicInf
     return best.name, text
 
 
+_TRANSPORTS = ("compressed", "compresseddepth", "theora", "zstd")
+
+
 def _namespace(name: str) -> str:
-    return name.rsplit("/", 1)[0] if "/" in name.strip("/") else ""
+    """The camera namespace of a topic: ``/cam/rgb/image_raw/compressed`` -> ``/cam/rgb``."""
+    parts = name.rstrip("/").split("/")
+    if parts and parts[-1].lower() in _TRANSPORTS:  # image_transport adds the transport as a last level
+        parts = parts[:-1]
+    return "/".join(parts[:-1])
 
 
 def _camera_info(topics: Mapping[str, TopicInfo], color: str | None, depth: str | None) -> tuple[str | None, str]:
