@@ -110,12 +110,13 @@ INFO_TOPIC = "/camera/color/camera_info"
 DET_TOPIC = "/darknet_ros/bounding_boxes"
 TF_TOPIC = "/tf_static"
 COLOR_TOPIC = "/camera/color/image_raw"
+GPS_TOPIC = "/mavros/global_position/global"
 
 
 def write_log(path: Path, f: Flight, fmt: str = "ros1", cfg: Config | None = None, t0: float = 100.0,
               camera_info: CameraModel | None | bool = True, tf_static: bool = True, poses: bool = True,
               detections: bool = True, images_every: int = 0, image_size: tuple[int, int] | None = None,
-              extra: Callable[[Any], None] | None = None) -> Path:
+              extra: Callable[[Any], None] | None = None, gps: bool = True) -> Path:
     """Write the synthetic flight as a real log with pbrmap's LogWriter.
 
     camera_info: True writes the true camera at 1 Hz, a CameraModel writes that
@@ -147,13 +148,30 @@ def write_log(path: Path, f: Flight, fmt: str = "ros1", cfg: Config | None = Non
                 w.write_pose(POSE_TOPIC, msg)
             elif kind == "det" and detections:
                 assert isinstance(msg, Detections)
-                d = Detections(msg.t, msg.boxes, msg.scores, msg.labels, "camera_color_optical_frame")
-                w.write_detections(DET_TOPIC, d)
+                _write_darknet_late(w, msg, lt)
                 n_det += 1
                 if images_every and n_det % images_every == 0:
                     wh = image_size or (cam.width, cam.height)
                     w.write_image(COLOR_TOPIC, Image(msg.t, np.full((wh[1], wh[0], 3), 90, np.uint8),
                                                      frame_id="camera_color_optical_frame"))
+        if gps:
+            from pbrcli.data import GpsFix
+
+            w.write_gps(GPS_TOPIC, GpsFix(t0 - 0.5, 0.0, 0.0, 0.0, status=-1))  # no fix yet: not the origin
+            for k in range(int(f.duration)):
+                w.write_gps(GPS_TOPIC, GpsFix(t0 + k, 34.6115, -112.444, 1560.0, status=0))
         if extra is not None:
             extra(w)
     return path
+
+
+def _write_darknet_late(w: Any, det: Detections, log_time: float) -> None:
+    """darknet_ros_msgs/BoundingBoxes stamped with the image (``det.t``) but recorded at ``log_time``,
+    as a real detector's output is (LogWriter.write_detections records at the stamp)."""
+    frame = "camera_color_optical_frame"
+    bbs = [w.new("darknet_ros_msgs/msg/BoundingBox", probability=float(sc), xmin=int(round(b[0])),
+                 ymin=int(round(b[1])), xmax=int(round(b[2])), ymax=int(round(b[3])), id=0, Class="pbr")
+           for b, sc in zip(np.asarray(det.boxes).reshape(-1, 4), det.scores, strict=True)]
+    msg = w.new("darknet_ros_msgs/msg/BoundingBoxes", header=w.header(log_time, frame),
+                image_header=w.header(det.t, frame), bounding_boxes=bbs)
+    w.write(DET_TOPIC, "darknet_ros_msgs/msg/BoundingBoxes", log_time, msg)

@@ -45,6 +45,8 @@ def test_replay_finds_the_rock_writes_the_run_and_a_valid_recording(good_log: Pa
     r = load_run(run)
     assert r.info["T_b_c_source"] == "tf_static" and r.info["camera_source"] == "camera_info"
     assert r.info["log"]["storage"] == "ros1" and len(r.info["log"]["sha256"]) == 64
+    assert r.info["gps_origin"] == {"latitude": 34.6115, "longitude": -112.444, "altitude": 1560.0}
+    assert r.info["ground_z"] is None  # the flight starts at 8 m: no take-off seen
     assert r.info["summary"]["frames_used"] == 400
     (tg,) = [t for t in r.targets if t["state"] == "converged"]
     assert np.linalg.norm(np.array(tg["centre"]) - rs.ROCK_CENTRE) < 0.5
