@@ -5,7 +5,8 @@ Writes two synthetic ROS 1 logs of the same flight (a UAV circling one rock,
 short one and one four times longer, and replays each in a fresh Python
 process (so that the peak resident memory, ``ru_maxrss``, is the replay's
 own), with and without the Rerun recording, side by side in one run; and
-the shipped sample log ``sample_data/granite_dells.bag`` when it exists.
+the shipped sample log ``sample_data/granite_dells.bag`` when it exists
+(and any logs named in ``$PBRMAP_BENCH_LOGS``, separated by ``:``).
 Imports are done before the clock starts. Prints the figures; asserts
 nothing about time. Run with ``make bench`` or
 ``python tests/benchmarks/bench_replay.py``.
@@ -73,6 +74,7 @@ def test_replay_speed_and_memory() -> None:
               f"{'maxrss MB':>9} {'after imports MB':>16} {'python peak MB':>14}")
         if SAMPLE_LOG.is_file():  # the shipped sample log (pbrmap simulate granite_dells), when made
             logs.append(SAMPLE_LOG)
+        logs += [Path(p) for p in os.environ.get("PBRMAP_BENCH_LOGS", "").split(os.pathsep) if p]
         for log in logs:
             for record in (False, True):
                 r = _replay(log, folder / "RUN", record)
