@@ -20,7 +20,6 @@ import numpy as np
 from pbrcli.data import Detections, GpsFix, PoseStamped, Transform
 from pbrcli.errors import BadMessage
 from pbrcli.geometry.camera import CameraModel
-from pbrcli.geometry.se3 import invert, make_transform
 from pbrcli.io.messages_images import frame_of, stamp_of, to_image
 
 __all__ = ["camera_extrinsic", "stamp_of", "to_camera_model", "to_detections", "to_gps", "to_image",
@@ -106,6 +105,9 @@ def camera_extrinsic(transforms: Iterable[Transform], body_frame_candidates: Seq
     (in that order of preference) that is connected. Returns ``(T_b_c, body_frame)``
     or None when the camera frame is not connected to any candidate.
     """
+    # scipy comes with se3: import it only here, so that `pbrmap inspect` starts fast
+    from pbrcli.geometry.se3 import invert, make_transform
+
     edges: dict[str, list[tuple[str, FloatArray]]] = {}
     for tr in transforms:
         T = make_transform(tr.translation, tr.rotation)  # T_parent_child
