@@ -110,3 +110,13 @@ def test_not_json_refused(tmp_path: Path) -> None:
     (tmp_path / "x.json").write_text("{oops")
     out = run(str(tmp_path / "x.json"))
     assert out.returncode == 1 and "not valid JSON" in out.stderr
+
+
+def test_target_above_search_altitude_needs_a_start(tmp_path: Path) -> None:
+    t = write(tmp_path / "hill.json", {"b_cylinder": {"centre": [0, 0], "z_min": 30, "z_max": 32, "radius": 1}})
+    out = run(str(t), "-o", str(tmp_path / "out"))
+    assert out.returncode == 2 and "--start" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+    out = run(str(t), "-o", str(tmp_path / "out"), "--start", "20,0,45")
+    assert out.returncode == 0, out.stderr
+    assert json.loads((tmp_path / "out" / "plan.json").read_text())["kind"] == "mapping"

@@ -102,6 +102,10 @@ def target_command(target: Path, target_id: int | None, output: Path | None, kin
     centre = tg.centre
     if start_xyz is None:
         z = cfg.motion.search_altitude
+        if not z > centre[2]:
+            raise UsageError(f"the target (z = {centre[2]:.2f} m) is not below the search altitude "
+                             f"(motion.search_altitude = {z:g} m): pass --start X,Y,Z or a higher "
+                             "--set motion.search_altitude=...")
         r = estimation_radius(float(centre[2]), z, math.radians(cfg.motion.gamma0_deg))
         start_xyz = np.array([centre[0] + r, centre[1], z])
     if kind == "estimation":
