@@ -123,7 +123,7 @@ def test_compressed_depth_32fc1_inverse_depth_and_headerless() -> None:
     np.testing.assert_allclose(conv.to_image(old, "sensor_msgs/msg/CompressedImage").pixels, depth, atol=1e-6)
 
 
-@pytest.mark.parametrize("case", ["encoding", "short", "step", "jpeg", "cdepth", "type"])
+@pytest.mark.parametrize("case", ["encoding", "short", "step", "jpeg", "cdepth", "type", "empty"])
 def test_bad_images_raise_bad_message(case: str) -> None:
     rgb = colour_frame(0)
     msgtype = "sensor_msgs/msg/Image"
@@ -139,6 +139,9 @@ def test_bad_images_raise_bad_message(case: str) -> None:
         msgtype = "sensor_msgs/msg/CompressedImage"
         msg = ROS2.new(msgtype, header=ROS2.header(1.0), format="jpeg" if case == "jpeg" else "16UC1; compressedDepth",
                        data=np.frombuffer(b"\xff\xd8garbage" * 20, np.uint8))
+    elif case == "empty":
+        msgtype = "sensor_msgs/msg/CompressedImage"
+        msg = ROS2.new(msgtype, header=ROS2.header(1.0), format="jpeg", data=np.zeros(0, np.uint8))
     else:
         msg, msgtype = raw_image("rgb8", rgb), "sensor_msgs/msg/PointCloud2"
     with pytest.raises(BadMessage):

@@ -117,9 +117,7 @@ def decode_compressed_depth(data: bytes | np.ndarray, fmt: str) -> np.ndarray:
         png = raw[12:]
     else:
         raise BadMessage("compressedDepth: no PNG after the 12-byte header")
-    import cv2
-
-    img = cv2.imdecode(np.frombuffer(png, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    img = _imdecode(np.frombuffer(png, dtype=np.uint8))
     if img is None or img.ndim != 2:
         raise BadMessage("compressedDepth: the PNG does not decode to a single-channel image")
     if "32fc1" in fmt.lower():
@@ -130,15 +128,26 @@ def decode_compressed_depth(data: bytes | np.ndarray, fmt: str) -> np.ndarray:
     return img.astype(np.float32) * np.float32(0.001)
 
 
+def _imdecode(data: np.ndarray) -> np.ndarray | None:
+    """cv2.imdecode, or None for bytes it cannot decode (OpenCV raises on an empty buffer)."""
+    import cv2
+
+    if data.size == 0:
+        return None
+    try:
+        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        return None
+    return None if img is None else np.asarray(img)
+
+
 def _compressed(msg: Any, t: float, frame: str) -> Image:
     fmt = str(msg.format)
     data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
     if "compresseddepth" in fmt.lower():
         depth = decode_compressed_depth(data.tobytes(), fmt)
         return Image(t=t, pixels=depth, is_depth=True, frame_id=frame, source_encoding=fmt)
-    import cv2
-
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    img = _imdecode(data)
     if img is None:
         raise BadMessage(f"compressed image ({fmt!r}) does not decode")
     if img.dtype == np.uint16 and img.ndim == 2:
