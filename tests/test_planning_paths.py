@@ -198,3 +198,15 @@ def test_long_simple_ring_accepted_and_a_swap_refused() -> None:
     bad[[10, 300]] = bad[[300, 10]]
     with pytest.raises(PlanError, match="not simple"):
         check_polygon(bad)
+
+
+def test_mapping_from_above_a_tall_rock_never_enters_it() -> None:
+    from pbrcli.planning.plans import plan_mapping
+
+    tall = BCylinder((0.0, 0.0), 0.0, 14.0, 1.0)
+    for uav in ([0.0, 0.0, 20.0], [0.5, 0.2, 20.0], [30.0, 0.0, 20.0]):
+        plan = plan_mapping(tall, uav, MotionConfig(), math.radians(60))
+        pos = plan.trajectory.sample(np.linspace(0.0, plan.duration, 20000))[0]
+        inside = (np.hypot(pos[:, 0], pos[:, 1]) <= tall.radius + 0.5) & (pos[:, 2] <= tall.z_max + 0.5)
+        assert not inside.any()
+        assert np.allclose(pos[0], uav)

@@ -86,16 +86,22 @@ def _join(start: FloatArray, path: FloatArray) -> FloatArray:
     return np.vstack([start[None, :], path])
 
 
-def approach_then(keypoints: FloatArray, cfg: MotionConfig) -> Trajectory:
-    """The trajectory of ``[start, path...]``: a straight approach that stops at the path's first key point.
+def approach_then(keypoints: FloatArray, cfg: MotionConfig, n_approach: int = 1) -> Trajectory:
+    """The trajectory of ``[start, via..., path...]``: straight hops, stopping at each, then the path.
 
-    The approach meets the orbit at a right angle; stopping there (both
-    pieces rest-to-rest, joined continuous to snap) is shorter and gentler
-    than one snap-optimal curve forced through the corner.
+    The first ``n_approach`` pieces are straight rest-to-rest hops (the
+    approach); the rest is one minimum-snap trajectory. The approach meets the
+    orbit at a right angle; stopping there (all pieces rest-to-rest, joined
+    continuous to snap) is shorter and gentler than one snap-optimal curve
+    forced through the corner. Zero-length hops are skipped.
     """
-    if np.linalg.norm(keypoints[1, :3] - keypoints[0, :3]) < 1e-3 and abs(keypoints[1, 3] - keypoints[0, 3]) < 1e-3:
-        return _traj(keypoints[1:], cfg)
-    return concatenate([_traj(keypoints[:2], cfg), _traj(keypoints[1:], cfg)])
+    parts = []
+    for i in range(n_approach):
+        a, b = keypoints[i], keypoints[i + 1]
+        if np.linalg.norm(b[:3] - a[:3]) >= 1e-3 or abs(b[3] - a[3]) >= 1e-3:
+            parts.append(_traj(keypoints[i:i + 2], cfg))
+    parts.append(_traj(keypoints[n_approach:], cfg))
+    return concatenate(parts)
 
 
 def plan_estimation(centre: ArrayLike, uav_position: ArrayLike, cfg: MotionConfig, target_id: int | None = None,
@@ -117,7 +123,9 @@ def plan_mapping(cyl: BCylinder, uav_position: ArrayLike, cfg: MotionConfig, hfo
                  target_id: int | None = None, uav_yaw: float | None = None, t_start: float = 0.0) -> Plan:
     """The mapping plan: from the UAV down to the first circle, the circles bottom to top, and the coverage.
 
-    Circles start on the UAV's azimuth from the axis; the last circle is
+    A UAV closer to the axis than the circles first flies out to their
+    radius at its altitude, then down. Circles start on the UAV's azimuth
+    from the axis; the last circle is
     closed (a key point back at its start) so every circle is flown whole.
     ``hfov`` / ``vfov`` (rad) are the camera's fields of view (the coverage
     check and the band width check).
@@ -132,8 +140,16 @@ def plan_mapping(cyl: BCylinder, uav_position: ArrayLike, cfg: MotionConfig, hfo
     closing = np.array([[cyl.centre[0] + r_c * math.cos(az_end), cyl.centre[1] + r_c * math.sin(az_end),
                          last[0, 2], az_end + math.pi]])
     path = np.vstack([*circles, closing])
-    kp = _join(_start(p, cyl.axis_xy, uav_yaw), path)
-    traj = approach_then(kp, cfg)
+    start = _start(p, cyl.axis_xy, uav_yaw)
+    n_approach = 1
+    if np.hypot(*d) < r_c - 1e-6:
+        # Above the rock: first out to the circles' radius at the present altitude, then down,
+        # so that the straight descent cannot cut through a tall b-cylinder.
+        via = np.array([cyl.centre[0] + r_c * math.cos(az0), cyl.centre[1] + r_c * math.sin(az0), p[2], start[3]])
+        path = np.vstack([via[None, :], path])
+        n_approach = 2
+    kp = _join(start, path)
+    traj = approach_then(kp, cfg, n_approach)
     t = np.append(np.arange(0.0, traj.duration, VIEW_INTERVAL), traj.duration)
     pos, _, _, yaw = traj.sample(t)
     cov = coverage(cyl, np.column_stack([pos, yaw]), math.radians(cfg.mapping_depression_deg),
