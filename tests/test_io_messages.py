@@ -343,3 +343,30 @@ def test_raw_images_round_trip_any_size_padding_endianness(h: int, w: int, pad: 
     else:
         want = pix[:, :, :3]
     np.testing.assert_array_equal(img.pixels, want)
+
+
+@settings(max_examples=80, deadline=None)
+@given(vals=st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=12, max_size=12),
+       size=st.integers(-5, 5))
+def test_conversions_raise_only_bad_message_on_any_values(vals: list[float], size: int) -> None:
+    w = ROS2
+    cases = [
+        (conv.to_camera_model, (w.new("sensor_msgs/msg/CameraInfo", header=w.header(1.0), width=max(size, 0),
+                                      height=max(size, 0), k=np.array(vals[:9]), d=np.array(vals[9:12])),)),
+        (conv.to_pose, (w.new("geometry_msgs/msg/PoseStamped", header=w.header(1.0),
+                              pose=w._pose(vals[:3], vals[3:7])), "geometry_msgs/msg/PoseStamped")),
+        (conv.to_gps, (w.new("sensor_msgs/msg/NavSatFix", header=w.header(1.0), latitude=vals[0],
+                             longitude=vals[1], altitude=vals[2]),)),
+        (conv.to_detections, (w.new("vision_msgs/msg/Detection2DArray", header=w.header(1.0), detections=[
+            w._detection2d(1.0, "", np.array(vals[:4]), vals[4], "x")]), "vision_msgs/msg/Detection2DArray")),
+    ]
+    for fn, args in cases:
+        try:
+            out = fn(*args)  # type: ignore[operator]
+        except BadMessage:
+            continue
+        for arr in (getattr(out, "K", None), getattr(out, "position", None), getattr(out, "boxes", None)):
+            if arr is not None:
+                assert np.all(np.isfinite(arr))
+        if hasattr(out, "orientation"):
+            assert np.linalg.norm(out.orientation) == pytest.approx(1.0)

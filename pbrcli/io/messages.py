@@ -41,8 +41,9 @@ def _vec(v: Any, names: str = "xyz") -> FloatArray:
 def _unit_quaternion(q: Any, what: str) -> FloatArray:
     """A quaternion x, y, z, w normalised; BadMessage when not finite or of zero norm."""
     arr = _vec(q, "xyzw")
-    norm = float(np.linalg.norm(arr))
-    if not np.all(np.isfinite(arr)) or norm < 1e-6:
+    with np.errstate(over="ignore"):
+        norm = float(np.linalg.norm(arr))
+    if not (np.all(np.isfinite(arr)) and np.isfinite(norm)) or norm < 1e-6:
         raise BadMessage(f"{what}: quaternion is not finite or has zero norm")
     return arr / norm
 
