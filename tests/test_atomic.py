@@ -30,3 +30,12 @@ def test_unwritable_destination_names_the_path(tmp_path) -> None:
     with pytest.raises(OutputError) as info:
         write_json(blocker / "x.json", {})
     assert str(blocker / "x.json") in str(info.value)
+
+
+def test_outputs_follow_the_umask(tmp_path) -> None:
+    old = os.umask(0o022)
+    try:
+        write_json(tmp_path / "m.json", {})
+    finally:
+        os.umask(old)
+    assert (tmp_path / "m.json").stat().st_mode & 0o777 == 0o644

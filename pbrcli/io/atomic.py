@@ -38,10 +38,24 @@ def _fsync_dir(folder: Path) -> None:
             os.close(fd)
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def temporary_path(final: Path) -> Path:
-    """A fresh temporary path beside ``final`` (same file system, so rename is atomic)."""
+    """A fresh temporary path beside ``final`` (same file system, so rename is atomic).
+
+    mkstemp creates the file 0600; outputs are meant to be shared (a RUN folder
+    is copied to other machines and users), so the mode follows the umask as
+    for any file the user creates.
+    """
     fd, name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp-pbrmap", dir=final.parent)
-    os.close(fd)
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())
+    finally:
+        os.close(fd)
     return Path(name)
 
 
