@@ -69,8 +69,9 @@ class SortConfig:
 
     iou_threshold: float = _p(0.3, "minimum IoU for a detection-track match", 0.0, 1.0)
     t_bbox_hit_s: float = _p(
-        50 / 30, "T_bbox_hit as a time: consecutive hits before a track is registered "
-        "(authors: 50 frames of a ~30 Hz detector); converted to frames at the log's detection rate", 0.0, 600.0, "s")
+        0.3, "T_bbox_hit as a time: consecutive hits before a track is registered, converted to frames at the "
+        "log's detection rate (authors: 50 frames at ~30 Hz; with a recall of 78 % fifty consecutive hits "
+        "almost never happen, so pbrmap uses original SORT's 3 frames at 10 Hz)", 0.0, 600.0, "s")
     t_bbox_missing_s: float = _p(
         50 / 30, "T_bbox_missing as a time: a track is dropped after this long without a match "
         "(authors: 50 frames at ~30 Hz)", 0.0, 600.0, "s")
@@ -112,6 +113,10 @@ class PointsConfig:
     ground_tolerance: float = _p(
         3.0, "depth_from_altitude: the ground under a rock may lie this much below the ground under the UAV "
         "(slopes, ground-height error); generated points end where the rays reach that depth", 0.0, 1000.0, "m")
+    ground_depth_limit: float = _p(
+        60.0, "depth_from_altitude: farthest depth the ground-derived range may reach; the authors' fixed "
+        "depth_max (18 m) suits their altitude, not every flight: at 15 m with a 60 deg mount a rock at the "
+        "top of the image lies about 25 m away", 0.0, 10000.0, "m", lo_open=True)
 
 
 @dataclass(frozen=True)

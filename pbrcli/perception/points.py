@@ -281,7 +281,7 @@ class PointsTracker:
         if cfg.depth_from_altitude and view.ground_z is not None:
             d_min, d_max, from_ground = depth_range_from_ground(
                 view.T_w_c, cam.rays(box_corners(enlarged)), float(view.ground_z), cfg.rock_height_max,
-                cfg.ground_tolerance, cfg.depth_min, cfg.depth_max)
+                cfg.ground_tolerance, cfg.depth_min, cfg.ground_depth_limit)
         points = generate_points(view.T_w_c, cam, enlarged, cfg.m, d_min, d_max, self.rng)
         target = Target.from_points(self._next_id, points, view.t, view.T_w_c, track_id)
         self._next_id += 1
