@@ -73,9 +73,10 @@ def test_same_stream_config_and_seed_give_identical_files(tmp_path: Path) -> Non
 
 
 def test_sort_frames_from_seconds_at_the_detection_rate() -> None:
-    cfg = Config()
+    cfg = load_config(overrides=[f"sort.t_bbox_hit_s={50 / 30}", f"sort.t_bbox_missing_s={50 / 30}"])
     assert sort_frames(cfg, 30.0) == (50, 50)  # the authors' 50 frames at ~30 Hz
     assert sort_frames(cfg, 10.0) == (17, 17)
+    assert sort_frames(cfg, 0.0) == (50, 50)  # no usable rate: the authors' 30 Hz
     assert sort_frames(load_config(overrides=["sort.min_hits=3", "sort.max_age=4"]), 10.0) == (3, 4)
 
 
