@@ -1,0 +1,42 @@
+"""``pbrmap evaluate RUN --truth T``: the paper's Table I and error figures from ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from pbrcli.evaluation.evaluate import (
+    MATCH_DISTANCE,
+    check_truth_matches_run,
+    evaluate,
+    table_markdown,
+)
+from pbrcli.evaluation.truth import load_truth
+from pbrcli.io.atomic import write_json, write_text
+
+
+@click.command("evaluate")
+@click.argument("run", type=click.Path(path_type=Path))
+@click.option("--truth", "truth_path", required=True, type=click.Path(path_type=Path),
+              help="Ground-truth file written by `pbrmap simulate` (truth.json).")
+@click.option("-o", "--output", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder for evaluation.json and evaluation.md (default RUN/evaluation).")
+@click.option("--max-distance", type=click.FloatRange(min=0.0, min_open=True), default=MATCH_DISTANCE,
+              show_default=True, help="Largest horizontal distance (m) at which a target matches a true PBR.")
+def command(run: Path, truth_path: Path, output: Path | None, max_distance: float) -> None:
+    """Score a RUN against the simulator's ground truth, beside the paper's Table I."""
+    from pbrcli.pipeline.run_folder import load_run
+
+    folder = load_run(run)
+    truth = load_truth(truth_path)
+    check_truth_matches_run(truth, folder.info)
+    result = evaluate(folder.targets, truth, max_distance)
+    out = output or (folder.path / "evaluation")
+    md = table_markdown(result)
+    write_json(out / "evaluation.json", result)
+    write_text(out / "evaluation.md", md)
+    if result["reason"]:
+        click.echo(f"note: {result['reason']}: every figure is zero")
+    click.echo(md, nl=False)
+    click.echo(f"written: {out / 'evaluation.json'}, {out / 'evaluation.md'}")

@@ -1,0 +1,177 @@
+"""``pbrmap evaluate``: score a RUN against ground truth, beside the paper's Table I.
+
+The figures (all computed, none copied):
+
+- per-frame detection precision and recall at IoU > 0.5, over the survey and
+  the worst frame window, when the truth carries the true boxes of each
+  detection frame;
+- precision and recall of targets reaching generation, converging,
+  converged and mapped (:mod:`pbrcli.evaluation.matching`);
+- for each true PBR matched by a target: the centre error (m) and the share
+  of the true rock's surface inside the target's b-cylinder;
+- where a reconstruction exists: accuracy and completeness against the true
+  mesh; where a fragility analysis exists: the alpha error (deg).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pbrcli.evaluation.matching import STAGES, StageScore, TargetRecord, score_stages
+from pbrcli.evaluation.truth import Truth, TruthError
+
+FloatArray = NDArray[np.float64]
+
+#: The authors' Table I (Experiment II, seven synthetic PBRs): stage -> (precision, recall), in [0, 1].
+PAPER_TABLE: dict[str, tuple[float, float]] = {
+    "detection (worst)": (0.887, 0.783),
+    "generation": (0.846, 1.0),
+    "converging": (0.889, 1.0),
+    "converged": (1.0, 0.875),
+    "mapped": (1.0, 1.0),
+}
+
+#: Default matching distance between a target's centre and a true PBR (m, horizontal).
+MATCH_DISTANCE = 1.5
+
+
+@dataclass(frozen=True)
+class PbrScore:
+    """What evaluation found for one true PBR."""
+
+    pbr_id: int
+    target_id: int | None
+    best_stage: str | None
+    centre_error: float | None  # m, 3-D
+    horizontal_error: float | None  # m
+    inside_b_cylinder: float | None  # share of the true rock surface, [0, 1]
+
+
+def target_records(targets: list[Mapping[str, Any]]) -> list[TargetRecord]:
+    """The targets of a RUN's targets.json as :class:`TargetRecord` (targets without a centre are skipped)."""
+    out = []
+    for t in targets:
+        centre = t.get("centre")
+        if centre is None or not np.all(np.isfinite(np.asarray(centre, dtype=float))):
+            continue
+        states = tuple(str(s["state"]) for s in t.get("states", []) if "state" in s) or (str(t.get("state")),)
+        out.append(TargetRecord(int(t["id"]), np.asarray(centre, dtype=float), states))
+    return out
+
+
+def _rock_surface_samples(mesh_file: Path | None, n: int = 4000) -> FloatArray | None:
+    """Area-uniform samples of a true mesh's surface, seeded so evaluation is reproducible."""
+    if mesh_file is None or not mesh_file.is_file():
+        return None
+    import open3d as o3d
+
+    from pbrcli.reconstruction.quality import sample_surface
+
+    mesh = o3d.io.read_triangle_mesh(mesh_file)
+    if len(mesh.triangles) == 0:
+        return None
+    return sample_surface(np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.triangles), n,
+                          np.random.default_rng(0))
+
+
+def share_inside_cylinder(points: FloatArray, cylinder: Mapping[str, Any]) -> float:
+    """Share of ``points`` (N, 3) inside the vertical cylinder ``{centre, radius, z_min, z_max}``."""
+    c = np.asarray(cylinder["centre"], dtype=float)[:2]
+    r = np.linalg.norm(points[:, :2] - c, axis=1)
+    inside = (r <= float(cylinder["radius"])) & (points[:, 2] >= float(cylinder["z_min"])) & (
+        points[:, 2] <= float(cylinder["z_max"]))
+    return float(np.mean(inside)) if len(points) else 0.0
+
+
+def score_pbrs(targets: list[Mapping[str, Any]], truth: Truth, stages: list[StageScore]) -> list[PbrScore]:
+    """Per true PBR: the target that matched it at the highest stage, and its errors."""
+    by_id = {int(t["id"]): t for t in targets}
+    best: dict[int, tuple[str, int]] = {}
+    for s in stages:  # later stages overwrite earlier ones
+        for target_id, j in s.matches:
+            best[j] = (s.stage, target_id)
+    out = []
+    for j, pbr in enumerate(truth.pbrs):
+        if j not in best:
+            out.append(PbrScore(pbr.id, None, None, None, None, None))
+            continue
+        stage, target_id = best[j]
+        t = by_id[target_id]
+        centre = np.asarray(t["centre"], dtype=float)
+        inside = None
+        if t.get("b_cylinder"):
+            samples = _rock_surface_samples(pbr.rock_mesh_file or pbr.mesh_file)
+            if samples is not None:
+                inside = share_inside_cylinder(samples, t["b_cylinder"])
+        out.append(PbrScore(
+            pbr.id, target_id, stage,
+            float(np.linalg.norm(centre - pbr.centre)),
+            float(np.linalg.norm(centre[:2] - pbr.centre[:2])),
+            inside))
+    return out
+
+
+def check_truth_matches_run(truth: Truth, run_info: Mapping[str, Any]) -> None:
+    """Refuse a truth file made for another log (different sha256 digest)."""
+    run_digest = run_info.get("log", {}).get("sha256")
+    if truth.log_sha256 and run_digest and truth.log_sha256 != run_digest:
+        raise TruthError(
+            f"belongs to another log: its digest {truth.log_sha256[:12]}... differs from the RUN's "
+            f"log digest {run_digest[:12]}...", truth.path)
+
+
+def evaluate(targets: list[Mapping[str, Any]], truth: Truth, max_distance: float = MATCH_DISTANCE,
+             detection: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The whole evaluation as a JSON-ready dict (see the module docstring)."""
+    records = target_records(targets)
+    stages = score_stages(records, truth.centres, max_distance)
+    pbrs = score_pbrs(targets, truth, stages)
+    result: dict[str, Any] = {
+        "matching": {"rule": "one-to-one (Hungarian) on horizontal distance between target centre and "
+                             "the true rock's centre of mass", "max_distance_m": max_distance},
+        "true_pbrs": len(truth.pbrs),
+        "targets": len(records),
+        "reason": None if records else "the RUN has no targets",
+        "stages": {s.stage: {
+            "targets": s.targets, "true_positives": s.true_positives, "false_positives": s.false_positives,
+            "missed": s.missed, "precision": s.precision, "recall": s.recall,
+            "false_positive_ids": list(s.false_positive_ids),
+            "missed_pbrs": [truth.pbrs[j].id for j in s.missed_pbrs]} for s in stages},
+        "pbrs": [p.__dict__ for p in pbrs],
+        "detection": dict(detection) if detection else {"available": False,
+                                                        "reason": "the truth file has no per-frame true boxes"},
+        "paper": {k: {"precision": v[0], "recall": v[1]} for k, v in PAPER_TABLE.items()},
+    }
+    return result
+
+
+def _pct(x: float | None) -> str:
+    return "n/a" if x is None else f"{100 * x:.1f} %"
+
+
+def table_markdown(result: Mapping[str, Any]) -> str:
+    """Table I, pbrmap beside the paper, as Markdown."""
+    lines = ["| stage | pbrmap precision | pbrmap recall | paper precision | paper recall |",
+             "| --- | --- | --- | --- | --- |"]
+    det = result.get("detection", {})
+    if det.get("available"):
+        lines.append(f"| detection (worst) | {_pct(det.get('worst_precision'))} | {_pct(det.get('worst_recall'))} "
+                     f"| {_pct(PAPER_TABLE['detection (worst)'][0])} | {_pct(PAPER_TABLE['detection (worst)'][1])} |")
+    for stage in STAGES:
+        s = result["stages"][stage]
+        paper = PAPER_TABLE[stage]
+        lines.append(f"| {stage} | {_pct(s['precision'])} | {_pct(s['recall'])} | {_pct(paper[0])} | {_pct(paper[1])} |")
+    lines.append("")
+    lines.append("| PBR | target | best stage | centre error | inside b-cylinder |")
+    lines.append("| --- | --- | --- | --- | --- |")
+    for p in result["pbrs"]:
+        err = "n/a" if p["centre_error"] is None else f"{p['centre_error']:.2f} m"
+        lines.append(f"| {p['pbr_id']} | {p['target_id'] or '-'} | {p['best_stage'] or 'missed'} | {err} "
+                     f"| {_pct(p['inside_b_cylinder'])} |")
+    return "\n".join(lines) + "\n"
