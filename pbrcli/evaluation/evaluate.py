@@ -15,7 +15,7 @@ The figures (all computed, none copied):
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -53,7 +53,7 @@ class PbrScore:
     inside_b_cylinder: float | None  # share of the true rock surface, [0, 1]
 
 
-def target_records(targets: list[Mapping[str, Any]]) -> list[TargetRecord]:
+def target_records(targets: Sequence[Mapping[str, Any]]) -> list[TargetRecord]:
     """The targets of a RUN's targets.json as :class:`TargetRecord` (targets without a centre are skipped)."""
     out = []
     for t in targets:
@@ -89,7 +89,7 @@ def share_inside_cylinder(points: FloatArray, cylinder: Mapping[str, Any]) -> fl
     return float(np.mean(inside)) if len(points) else 0.0
 
 
-def score_pbrs(targets: list[Mapping[str, Any]], truth: Truth, stages: list[StageScore]) -> list[PbrScore]:
+def score_pbrs(targets: Sequence[Mapping[str, Any]], truth: Truth, stages: list[StageScore]) -> list[PbrScore]:
     """Per true PBR: the target that matched it at the highest stage, and its errors."""
     by_id = {int(t["id"]): t for t in targets}
     best: dict[int, tuple[str, int]] = {}
@@ -126,7 +126,7 @@ def check_truth_matches_run(truth: Truth, run_info: Mapping[str, Any]) -> None:
             f"log digest {run_digest[:12]}...", truth.path)
 
 
-def evaluate(targets: list[Mapping[str, Any]], truth: Truth, max_distance: float = MATCH_DISTANCE,
+def evaluate(targets: Sequence[Mapping[str, Any]], truth: Truth, max_distance: float = MATCH_DISTANCE,
              detection: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The whole evaluation as a JSON-ready dict (see the module docstring)."""
     records = target_records(targets)
