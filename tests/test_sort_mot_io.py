@@ -83,6 +83,13 @@ def test_track_boxes_file_and_folder_with_and_without_carried_ids(tmp_path: Path
     assert ids_b == {"3", "4"}
 
 
+def test_track_boxes_output_folder_by_trailing_slash(tmp_path: Path) -> None:
+    _det_file(tmp_path / "S.txt", 5)
+    res = CliRunner().invoke(cli, ["track-boxes", str(tmp_path / "S.txt"), "-o", str(tmp_path / "new") + "/"])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "new" / "S.txt").read_text().startswith("1,2,")
+
+
 def test_track_boxes_bad_input_is_one_line_exit_1(tmp_path: Path) -> None:
     from pbrcli.cli import main
 

@@ -28,8 +28,9 @@ def _sequences(source: Path) -> list[tuple[str, Path]]:
 
 @click.command("track-boxes")
 @click.argument("source", type=click.Path(exists=True, path_type=Path))
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True,
-              help="Track file (or folder, when SOURCE is a folder or OUTPUT an existing folder).")
+@click.option("-o", "--output", "output_arg", type=click.Path(), required=True,
+              help="Track file, or folder (when SOURCE is a folder, OUTPUT is an existing "
+                   "folder or ends with /).")
 @click.option("--max-age", type=click.IntRange(min=0), default=1, show_default=True,
               help="T_bbox_missing: frames a track may go unmatched before it is dropped.")
 @click.option("--min-hits", type=click.IntRange(min=0), default=3, show_default=True,
@@ -42,7 +43,7 @@ def _sequences(source: Path) -> list[tuple[str, Path]]:
 @click.option("--carry-ids", is_flag=True,
               help="With a folder: continue the id counter from one sequence to the next "
                    "(the original SORT does) instead of starting each at 1.")
-def command(source: Path, output: Path, max_age: int, min_hits: int, iou_threshold: float,
+def command(source: Path, output_arg: str, max_age: int, min_hits: int, iou_threshold: float,
             startup_frames: bool, carry_ids: bool) -> None:
     """Track MOT-Challenge detections (frame,id,x,y,w,h,score,...) with SORT.
 
@@ -51,6 +52,8 @@ def command(source: Path, output: Path, max_age: int, min_hits: int, iou_thresho
     %.2f), newest track first within a frame. Defaults are the original
     SORT's (max-age 1, min-hits 3, IoU 0.3).
     """
+    output = Path(output_arg)
+    as_folder = output.is_dir() or output_arg.endswith(("/", "\\"))
     if source.is_dir():
         jobs = _sequences(source)
         if not jobs:
@@ -59,7 +62,7 @@ def command(source: Path, output: Path, max_age: int, min_hits: int, iou_thresho
             raise UsageError("SOURCE is a folder, so -o must be a folder", output)
         targets = [(name, det, output / f"{name}.txt") for name, det in jobs]
     else:
-        dest = output / f"{source.stem}.txt" if output.is_dir() else output
+        dest = output / f"{source.stem}.txt" if as_folder else output
         targets = [(source.stem, source, dest)]
 
     next_id = 1
