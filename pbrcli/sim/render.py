@@ -45,6 +45,15 @@ class RgbdFrame:
     labels: NDArray[np.int32]
 
 
+def _rotate(points: NDArray[Any], R: FloatArray) -> NDArray[np.float32]:
+    """``points @ R.T`` for (N, 3) points in float32.
+
+    einsum, not ``@``: numpy hands (N, 3) x (3, 3) products to BLAS, whose
+    threads cost ten times the arithmetic on a busy machine.
+    """
+    return np.einsum("nj,ij->ni", points.astype(np.float32, copy=False), R.astype(np.float32))
+
+
 def _tensor(array: NDArray[Any]) -> Any:
     import open3d as o3d
 
@@ -63,19 +72,21 @@ def object_label(obj: SceneObject) -> int:
 class RgbdRenderer:
     """Ray-casting RGB-D camera over a fixed set of meshes.
 
-    ``camera`` gives K and the image size; ``stride`` > 1 casts one ray per
-    ``stride x stride`` block (a cheaper label image for the detector model,
-    in the full image's pixel coordinates times ``1/stride``).
+    ``camera`` gives K and the image size; depth is kept in ``[depth_min,
+    depth_max]`` m with noise std ``depth_noise * z^2``; ``noise_rng`` draws
+    the colour sensor noise bank. Label methods take a ``stride``: one ray
+    per ``stride x stride`` pixel block.
     """
 
     def __init__(self, objects: Sequence[SceneObject], camera: CameraModel, depth_min: float = 0.3,
-                 depth_max: float = 10.0, depth_noise: float = 0.001) -> None:
+                 depth_max: float = 10.0, depth_noise: float = 0.001,
+                 noise_rng: np.random.Generator | None = None) -> None:
         import open3d as o3d
 
         self.camera = camera
         self.depth_min, self.depth_max, self.depth_noise = depth_min, depth_max, depth_noise
         self._scene = o3d.t.geometry.RaycastingScene()
-        face_colors: list[NDArray[np.float32]] = []
+        face_colors: list[NDArray[np.uint8]] = []
         labels: list[int] = []
         offsets: list[int] = []
         n = 0
@@ -84,7 +95,7 @@ class RgbdRenderer:
                                             _tensor(obj.mesh.triangles.astype(np.uint32)))
             assert gid == len(offsets)  # geometry ids count up from 0
             offsets.append(n)
-            face_colors.append((obj.mesh.colors[obj.mesh.triangles] * 255.0).astype(np.float32))
+            face_colors.append(np.round(obj.mesh.colors[obj.mesh.triangles] * 255.0).astype(np.uint8))
             labels.append(object_label(obj))
             n += len(obj.mesh.triangles)
         boxes: dict[int, FloatArray] = {}
@@ -99,25 +110,31 @@ class RgbdRenderer:
         # (L, 8, 3) corners of each object's axis-aligned bounding box
         self._aabb_corners = np.array([[[b[i, 0], b[j, 1], b[k, 2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
                                        for b in (boxes[lab] for lab in self._aabb_labels)]).reshape(-1, 8, 3)
-        self._face_colors = np.concatenate(face_colors)  # (F, 3 vertices, 3 channels)
+        # (F, 3 vertices, 3 channels) uint8: a quarter of the memory traffic of float32 per pixel gather
+        self._face_colors = np.concatenate(face_colors)
+        # Sensor noise is drawn once (std 1.5 of 255) and read at a random offset per frame:
+        # fresh normals for every pixel cost more than the ray casting.
+        n_px = camera.width * camera.height * 3
+        self._noise = (noise_rng if noise_rng is not None else np.random.default_rng(0)).standard_normal(
+            2 * n_px, dtype=np.float32) * np.float32(1.5)
         self._offsets = np.asarray(offsets + [n], dtype=np.int64)
         self._labels = np.asarray(labels + [-1], dtype=np.int32)
-        self._rays_cache: dict[int, FloatArray] = {}
+        self._rays_cache: dict[int, NDArray[np.float32]] = {}
 
-    def _camera_rays(self, stride: int) -> FloatArray:
+    def _camera_rays(self, stride: int) -> NDArray[np.float32]:
         if stride not in self._rays_cache:
             w, h = self.camera.width, self.camera.height
             u = np.arange(0, w, stride) + (stride - 1) / 2.0
             v = np.arange(0, h, stride) + (stride - 1) / 2.0
             uu, vv = np.meshgrid(u, v)
-            self._rays_cache[stride] = self.camera.rays(np.column_stack([uu.ravel(), vv.ravel()]))
+            self._rays_cache[stride] = self.camera.rays(np.column_stack([uu.ravel(), vv.ravel()])).astype(np.float32)
         return self._rays_cache[stride]
 
     def _cast(self, T_w_c: FloatArray, stride: int) -> tuple[dict[str, Any], int, int]:
 
-        d = self._camera_rays(stride) @ T_w_c[:3, :3].T
-        o = np.broadcast_to(T_w_c[:3, 3], d.shape)
-        out = self._scene.cast_rays(_tensor(np.concatenate([o, d], axis=1).astype(np.float32)))
+        d = _rotate(self._camera_rays(stride), T_w_c[:3, :3])
+        o = np.broadcast_to(T_w_c[:3, 3].astype(np.float32), d.shape)
+        out = self._scene.cast_rays(_tensor(np.concatenate([o, d], axis=1)))
         h = len(range(0, self.camera.height, stride))
         w = len(range(0, self.camera.width, stride))
         return out, h, w
@@ -137,7 +154,7 @@ class RgbdRenderer:
         if len(self._aabb_labels) == 0:
             return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int32)
         T_c_w_R = T_w_c[:3, :3].T
-        pc = (self._aabb_corners - T_w_c[:3, 3]) @ T_c_w_R.T  # (L, 8, 3) optical frame
+        pc = np.einsum("lkj,ij->lki", self._aabb_corners - T_w_c[:3, 3], T_c_w_R)  # (L, 8, 3) optical frame
         uu: list[NDArray[np.int64]] = []
         vv: list[NDArray[np.int64]] = []
         for corners in pc:
@@ -161,9 +178,9 @@ class RgbdRenderer:
             return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int32)
         flat = np.unique(np.concatenate(vv) * w + np.concatenate(uu))  # overlapping boxes: cast once
         u, v = flat % w, flat // w
-        d = self._camera_rays(stride).reshape(h, w, 3)[v, u] @ T_w_c[:3, :3].T
-        o = np.broadcast_to(T_w_c[:3, 3], d.shape)
-        out = self._scene.cast_rays(_tensor(np.concatenate([o, d], axis=1).astype(np.float32)))
+        d = _rotate(self._camera_rays(stride).reshape(h, w, 3)[v, u], T_w_c[:3, :3])
+        o = np.broadcast_to(T_w_c[:3, 3].astype(np.float32), d.shape)
+        out = self._scene.cast_rays(_tensor(np.concatenate([o, d], axis=1)))
         gid = out["geometry_ids"].numpy().astype(np.int64)
         lab = self._labels[np.where(gid >= len(self._offsets) - 1, len(self._labels) - 1, gid)]
         keep = lab > 0
@@ -181,27 +198,30 @@ class RgbdRenderer:
         out, h, w = self._cast(T_w_c, 1)
         gid = out["geometry_ids"].numpy().astype(np.int64)
         hit = gid < len(self._offsets) - 1
-        t = out["t_hit"].numpy().astype(np.float64)
+        t = out["t_hit"].numpy()
         labels = self._labels[np.where(hit, gid, len(self._labels) - 1)]
-        rgb = np.tile(SKY, (len(gid), 1))
+        rgb = np.empty((len(gid), 3), dtype=np.float32)
+        rgb[:] = SKY.astype(np.float32)
         g = gid[hit]
         face = self._offsets[g] + out["primitive_ids"].numpy()[hit].astype(np.int64)
-        uv = out["primitive_uvs"].numpy()[hit].astype(np.float64)
-        bary = np.column_stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]])
-        colour = np.einsum("nk,nkc->nc", bary, self._face_colors[face])
-        normal = out["primitive_normals"].numpy()[hit].astype(np.float64)
-        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-        shade = 0.55 + 0.45 * np.clip(np.abs(normal @ SUN), 0.0, 1.0)
-        rgb[hit] = colour * shade[:, None]
-        rgb += rng.normal(0.0, 1.5, rgb.shape)
-        z = np.where(hit, t, 0.0)
-        z = z + rng.normal(0.0, 1.0, z.shape) * self.depth_noise * z**2
+        uv = out["primitive_uvs"].numpy()[hit]
+        bary = np.column_stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]]).astype(np.float32)
+        colour = np.einsum("nk,nkc->nc", bary, self._face_colors[face].astype(np.float32))
+        normal = out["primitive_normals"].numpy()[hit]
+        sun = SUN.astype(np.float32)
+        cos_sun = np.abs(normal[:, 0] * sun[0] + normal[:, 1] * sun[1] + normal[:, 2] * sun[2])
+        cos_sun /= np.maximum(np.sqrt(np.einsum("ni,ni->n", normal, normal)), 1e-12)
+        rgb[hit] = colour * (0.55 + 0.45 * np.minimum(cos_sun, 1.0))[:, None]
+        start = int(rng.integers(0, rgb.size + 1))
+        rgb += self._noise[start:start + rgb.size].reshape(rgb.shape)
+        z = np.where(hit, t, np.float32(0.0)).astype(np.float32)
+        z += rng.standard_normal(z.shape, dtype=np.float32) * np.float32(self.depth_noise) * z * z
         if self.depth_noise > 0:
             # A stereo / structured-light camera measures disparity D = c / z in whole steps:
             # depth comes in steps of z^2 / c, here twice the noise std.
-            c = 1.0 / (2.0 * self.depth_noise)
-            z = np.where(z > 0, c / np.maximum(np.round(c / np.maximum(z, 1e-6)), 1.0), 0.0)
+            c = np.float32(1.0 / (2.0 * self.depth_noise))
+            z = np.where(z > 0, c / np.maximum(np.round(c / np.maximum(z, 1e-6)), 1.0), 0.0).astype(np.float32)
         valid = hit & (z >= self.depth_min) & (z <= self.depth_max)
-        depth = np.where(valid, z, 0.0).astype(np.float32)
+        depth = np.where(valid, z, np.float32(0.0)).astype(np.float32)
         return RgbdFrame(rgb=np.clip(rgb, 0, 255).astype(np.uint8).reshape(h, w, 3),
                          depth=depth.reshape(h, w), labels=labels.reshape(h, w).astype(np.int32))

@@ -192,7 +192,8 @@ def run_survey(sc: Scenario, cfg: Config, log_path: str | Path, truth_path: str 
     est = pos + err
     geo = enu_to_geodetic(est, world.gps_origin)
     T_b_c = make_transform(cfg.camera.extrinsic_translation, cfg.camera.extrinsic_quaternion)
-    renderer = RgbdRenderer(world.objects, camera, cam["depth_min"], cam["depth_max"], cam["depth_noise"])
+    renderer = RgbdRenderer(world.objects, camera, cam["depth_min"], cam["depth_max"], cam["depth_noise"],
+                            np.random.default_rng([sc.seed, 13]))
     detector = DetectorModel(precision if precision is not None else det_cfg["precision"],
                              recall if recall is not None else det_cfg["recall"],
                              np.random.default_rng([sc.seed, 11]), det_cfg["corner_noise"],
