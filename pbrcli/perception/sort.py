@@ -9,9 +9,10 @@ the number of consecutive frames it was matched after the one it was born in,
 reaches ``min_hits`` (T_bbox_hit); it is dropped once it has gone more than
 ``max_age`` frames (T_bbox_missing) without a match.
 
-All tracks live in two stacked arrays (a float row of state and covariance, an
-integer row of id and counters), so a frame costs a fixed handful of numpy
-operations whatever the number of tracks. The Hungarian solver runs only when
+All tracks are the columns of one field-major table (the Kalman state and
+covariance rows of :mod:`~pbrcli.perception.kalman`, then id, frames since the
+last match, hit streak and matched detection), so a frame costs a fixed few
+dozen numpy operations whatever the number of tracks. The Hungarian solver runs only when
 the thresholded IoU matrix is not already one-to-one.
 """
 
