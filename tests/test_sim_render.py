@@ -88,3 +88,18 @@ def test_object_behind_the_camera_is_not_seen() -> None:
     up[:3, :3] = np.diag([1.0, 1.0, 1.0])  # looking straight up from 5 m
     u, v, lab = r.object_hits(up)
     assert len(lab) == 0
+
+
+def test_object_reaching_behind_the_camera_is_boxed_from_its_visible_part() -> None:
+    # A 2 m block to the right of a camera looking along +y from (0, 0, 1): it starts
+    # 1 m behind the camera plane, so its bounding box must be clipped, not dropped.
+    objs = [ground(), block(KIND_PBR, 1, (1.5, 0.0), 2.0)]
+    r = RgbdRenderer(objs, CAM)
+    T = np.eye(4)
+    T[:3, :3] = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])  # columns: x east, y down, z north
+    T[:3, 3] = [0.0, 0.0, 1.0]
+    full = visible_boxes(r.labels(T), 1, 4)[0]
+    sparse = boxes_from_hits(*r.object_hits(T), 1, 4)[0]
+    assert full.keys() == sparse.keys() == {1}
+    np.testing.assert_array_equal(full[1], sparse[1])
+    assert full[1][2] == CAM.width  # it fills the image's right edge

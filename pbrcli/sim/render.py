@@ -45,6 +45,29 @@ class RgbdFrame:
     labels: NDArray[np.int32]
 
 
+NEAR = 0.05  # m: the near plane that object bounding boxes are clipped to
+# The 12 edges of a box whose corners are indexed i * 4 + j * 2 + k over (x, y, z) in {lo, hi}.
+_BOX_EDGES = np.array([(a, a | bit) for a in range(8) for bit in (1, 2, 4) if not a & bit])
+
+
+def _clip_box_to_near_plane(corners: FloatArray, near: float) -> FloatArray:
+    """Vertices of (box corners (8, 3) in the optical frame) cut by the half-space z >= ``near``.
+
+    A box cut by a plane is the convex hull of its corners in front and of
+    the points where its edges cross the plane, so projecting those bounds
+    the part of the box the camera can see.
+    """
+    z = corners[:, 2]
+    front = corners[z >= near]
+    a, b = corners[_BOX_EDGES[:, 0]], corners[_BOX_EDGES[:, 1]]
+    za, zb = a[:, 2], b[:, 2]
+    cross = (za - near) * (zb - near) < 0
+    if not np.any(cross):
+        return np.asarray(front)
+    f = ((near - za[cross]) / (zb[cross] - za[cross]))[:, None]
+    return np.vstack([front, a[cross] + f * (b[cross] - a[cross])])
+
+
 def _rotate(points: NDArray[Any], R: FloatArray) -> NDArray[np.float32]:
     """``points @ R.T`` for (N, 3) points in float32.
 
@@ -143,10 +166,10 @@ class RgbdRenderer:
                                                                          NDArray[np.int32]]:
         """Pixels (u, v: column and row indices on the ``stride`` grid) that see a PBR or distractor, and its label.
 
-        Only the rays inside each object's projected bounding box are cast
-        (the whole image when the box reaches behind the camera), which is
-        what makes a detector model at 10 Hz cheap; occlusion by anything
-        is still exact, as every ray sees the whole scene.
+        Only the rays inside each object's projected bounding box (clipped to
+        the near plane) are cast, which is what makes a detector model at
+        10 Hz cheap; occlusion by anything is still exact, as every ray sees
+        the whole scene.
         """
 
         w = len(range(0, self.camera.width, stride))
@@ -158,19 +181,16 @@ class RgbdRenderer:
         uu: list[NDArray[np.int64]] = []
         vv: list[NDArray[np.int64]] = []
         for corners in pc:
-            z = corners[:, 2]
-            if np.all(z <= 0.05):
+            front = _clip_box_to_near_plane(corners, NEAR)
+            if len(front) == 0:
                 continue
-            if np.any(z <= 0.05):
-                c0, c1, r0, r1 = 0, w - 1, 0, h - 1
-            else:
-                uv, _ = self.camera.project(corners)
-                c0 = max(0, int(np.floor(uv[:, 0].min() / stride)))
-                c1 = min(w - 1, int(np.ceil(uv[:, 0].max() / stride)))
-                r0 = max(0, int(np.floor(uv[:, 1].min() / stride)))
-                r1 = min(h - 1, int(np.ceil(uv[:, 1].max() / stride)))
-                if c0 > c1 or r0 > r1:
-                    continue
+            uv, _ = self.camera.project(front)
+            c0 = max(0, int(np.floor(uv[:, 0].min() / stride)))
+            c1 = min(w - 1, int(np.ceil(uv[:, 0].max() / stride)))
+            r0 = max(0, int(np.floor(uv[:, 1].min() / stride)))
+            r1 = min(h - 1, int(np.ceil(uv[:, 1].max() / stride)))
+            if c0 > c1 or r0 > r1:
+                continue
             cc, rr = np.meshgrid(np.arange(c0, c1 + 1), np.arange(r0, r1 + 1))
             uu.append(cc.ravel())
             vv.append(rr.ravel())
