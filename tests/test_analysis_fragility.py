@@ -128,7 +128,8 @@ def test_rock_on_a_pedestal_is_cut_at_the_neck() -> None:
     r = FragilityAnalyzer(surface="convex_hull").step(cloud, np.random.default_rng(0))
     assert r.ok, r.reason
     assert r.on_pedestal
-    assert r.contact_z is not None and 0.6 < r.contact_z < 0.72
+    # It sits on the pedestal's top (0.6 m), the neck column being part of the rock.
+    assert r.contact_z is not None and 0.58 < r.contact_z < 0.72
     assert r.centre_of_mass is not None and r.centre_of_mass[2] > 0.9
 
 

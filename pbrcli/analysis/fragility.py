@@ -120,9 +120,9 @@ def _contact_xy(seg: Segmentation, pts: FloatArray) -> FloatArray:
 
 
 def _contact_plane_z(seg: Segmentation, xy: FloatArray) -> float:
-    if seg.on_pedestal or seg.ground is None:
-        return float(seg.contact_z)
-    return float(seg.ground.z_at(xy))
+    if seg.seat is not None:
+        return float(seg.seat.z_at(xy))
+    return float(seg.contact_z)
 
 
 class FragilityAnalyzer:
@@ -134,7 +134,7 @@ class FragilityAnalyzer:
     """
 
     def __init__(self, contact_tolerance: float = 0.03, density: float = 2700.0,
-                 ground_radius: float = 1.0, surface: str = "poisson", neck_ratio: float = 0.6,
+                 ground_radius: float = 1.0, surface: str = "poisson", neck_ratio: float = 0.75,
                  min_points: int = 200, n_directions: int = 72) -> None:
         self.tol = contact_tolerance
         self.density = density

@@ -15,8 +15,10 @@ in metres):
    ``n . p + d = 0`` (``n`` unit, ``n_z > 0``, at most ``max_slope_deg`` from
    horizontal) is fitted by RANSAC with inlier band ``contact_tolerance / 2``
    and refined by least squares (SVD) on its inliers. It must be a surface
-   around the rock: at least 30 inliers beyond ``r_rock``, in at least 4 of
-   12 sectors of 30 degrees around the axis (else ``"no_ground"``). ``h(p) = n . p + d`` is
+   around the rock: at least 30 inliers beyond ``r_rock`` (plus a margin), in
+   at least 4 of 12 sectors of 30 degrees around the axis, and at most 10 %
+   of the points within the ring lying more than ``max(3 tol, 0.1 m)`` below
+   it (else ``"no_ground"``). ``h(p) = n . p + d`` is
    the height above the ground; points with ``h <= contact_tolerance / 2``
    are ground.
 3. **Rock.** Points with ``h > contact_tolerance / 2`` are linked when closer
@@ -95,6 +97,7 @@ class Segmentation:
     contact_z: float = float("nan")
     on_pedestal: bool = False
     contact_xy: FloatArray | None = None
+    seat: GroundPlane | None = None
 
 
 def point_spacing(points: FloatArray, sample: int = 3000) -> float:
@@ -220,7 +223,7 @@ class Segmenter:
     """
 
     def __init__(self, contact_tolerance: float = 0.03, ground_radius: float = 1.0,
-                 neck_ratio: float = 0.6, min_points: int = 200, max_base_gap: float = 0.10,
+                 neck_ratio: float = 0.75, min_points: int = 200, max_base_gap: float = 0.10,
                  link_factor: float = 3.0, extrapolate: bool = True) -> None:
         self.extrapolate = extrapolate
         self.tol = contact_tolerance
@@ -239,24 +242,38 @@ class Segmenter:
         if len(pts) < self.min_points:
             return Segmentation("too_sparse", f"{len(pts)} points, fewer than {self.min_points}", nan_xy, float("nan"))
         spacing = point_spacing(pts)
-        z_lo, z_hi = float(pts[:, 2].min()), float(pts[:, 2].max())
-        upper = pts[pts[:, 2] >= 0.5 * (z_lo + z_hi)]
-        axis = np.asarray(axis_xy, dtype=float) if axis_xy is not None else upper[:, :2].mean(axis=0)
+        half = 0.5 * self.tol
+        # A first, rough plane through everything: the terrain usually dominates
+        # the cloud, and heights above it find the rock even on a slope.
+        rough = fit_ground_plane(pts, max(3.0 * self.tol, 0.1), rng)
+        h0 = rough.height(pts) if rough is not None else pts[:, 2] - pts[:, 2].min()
+        high = h0 >= 0.5 * h0.max()
+        axis = np.asarray(axis_xy, dtype=float)[:2] if axis_xy is not None else pts[high, :2].mean(axis=0)
         radial = np.linalg.norm(pts[:, :2] - axis, axis=1)
-        r_rock = float(np.linalg.norm(upper[:, :2] - axis, axis=1).max())
+        standing = np.flatnonzero(h0 >= max(0.25 * h0.max(), 3.0 * self.tol))
+        if len(standing) == 0:
+            standing = np.flatnonzero(high)
+        # The standing body is one connected part; high terrain up a slope is another.
+        standing = standing[largest_component(pts[standing], self.link_factor * spacing)]
+        r_rock = float(radial[standing].max())
         ring = (radial >= r_rock) & (radial <= r_rock + self.ground_radius)
         if ring.sum() < 30:
             ring = radial <= r_rock + self.ground_radius
-        half = 0.5 * self.tol
         ground = fit_ground_plane(pts[ring], half, rng)
-        if ground is None or ground.n_inliers < max(30, 0.02 * len(pts)):
+        if ground is None or ground.n_inliers < 30:
             return Segmentation("no_ground", "no ground plane found around the rock "
                                 f"(ring {r_rock:.2f}..{r_rock + self.ground_radius:.2f} m from the axis)",
                                 axis, spacing, ground)
         h = ground.height(pts)
         ground_mask = h <= half
+        # The rock stands on the ground: little of what is near may lie well below it.
+        near = radial <= r_rock + self.ground_radius
+        below = float(np.mean(h[near] < -max(3.0 * self.tol, 0.1)))
+        if below > 0.1:
+            return Segmentation("no_ground", f"the best ground plane near the rock has {100 * below:.0f} % of the "
+                                "points well below it: no ground surface around the rock", axis, spacing, ground)
         # The ground must be a surface around the rock, not a band of its own sides.
-        outside = (np.abs(h) <= half) & (radial > r_rock + 3.0 * spacing)
+        outside = (np.abs(h) <= half) & (radial > r_rock + max(3.0 * spacing, 2.0 * self.tol))
         sectors = np.unique(np.floor((np.arctan2(*(pts[outside, :2] - axis).T[::-1]) + np.pi) / (np.pi / 6)))
         if outside.sum() < 30 or len(sectors) < 4:
             return Segmentation("no_ground", f"no ground surface around the rock ({int(outside.sum())} ground "
@@ -268,42 +285,79 @@ class Segmenter:
                                 axis, spacing, ground, ground_mask)
         body = above_idx[largest_component(pts[above_idx], self.link_factor * spacing)]
         body_pts = pts[body]
-        rock_mask = np.zeros(len(pts), dtype=bool)
-        pedestal_mask = np.zeros(len(pts), dtype=bool)
         height = float(body_pts[:, 2].max() - body_pts[:, 2].min())
         slice_h = max(2.0 * spacing, height / 40.0)
         centres, widths = width_profile(body_pts, slice_h)
         neck = find_neck(centres, widths, self.neck_ratio)
-        if neck is not None:
-            neck_z = float(centres[neck])
-            rock_mask[body[body_pts[:, 2] > neck_z]] = True
-            pedestal_mask[body[body_pts[:, 2] <= neck_z]] = True
-            base = pts[:, 2] - neck_z
-            contact_z = neck_z
-            gap_ok = True
-        else:
+        seat = ground if neck is None else self._seat(body_pts, float(centres[neck]), slice_h, rng)
+        base = seat.height(pts)
+        rock_mask = np.zeros(len(pts), dtype=bool)
+        pedestal_mask = np.zeros(len(pts), dtype=bool)
+        if neck is None:
             rock_mask[body] = True
-            base = h
-            contact_z = float(ground.z_at(pts[rock_mask, :2].mean(axis=0)))
-            gap = float(h[rock_mask].min()) - self.tol
-            gap_ok = gap <= self.max_base_gap
-            if not gap_ok:
-                return Segmentation("no_base", f"the rock's lowest point is {gap:.2f} m above the ground band: "
-                                    "its base was not reconstructed", axis, spacing, ground, ground_mask,
-                                    rock_mask, pedestal_mask, None, contact_z)
+        else:
+            up = body[base[body] > half]
+            rock = up[largest_component(pts[up], self.link_factor * spacing)] if len(up) else up
+            rock_mask[rock] = True
+            pedestal_mask[body] = True
+            pedestal_mask[rock] = False
+        if rock_mask.sum() < self.min_points // 4:
+            return Segmentation("too_sparse", f"only {int(rock_mask.sum())} points on the rock",
+                                axis, spacing, ground, ground_mask, rock_mask, pedestal_mask)
+        contact_z = float(seat.z_at(pts[rock_mask, :2].mean(axis=0)))
         low = float(base[rock_mask].min())
+        if low - self.tol > self.max_base_gap:
+            return Segmentation("no_base", f"the rock's lowest point is {low - self.tol:.2f} m above the contact band: "
+                                "its base was not reconstructed", axis, spacing, ground, ground_mask,
+                                rock_mask, pedestal_mask, None, contact_z, neck is not None, None, seat)
         contact_mask = rock_mask & (base <= max(self.tol, low + half))
         n_contact = int(contact_mask.sum())
         if n_contact < 3 or _collinear(pts[contact_mask, :2]):
             return Segmentation("no_base", f"{n_contact} contact points within {self.tol} m: no contact area",
                                 axis, spacing, ground, ground_mask, rock_mask, pedestal_mask, contact_mask,
-                                contact_z, neck is not None)
+                                contact_z, neck is not None, None, seat)
         contact_xy = pts[contact_mask, :2]
         if self.extrapolate:
             fit = rock_mask & (base <= max(self.tol, low + half) + 3.0 * self.tol)
             contact_xy = extrapolate_contact(pts[fit, :2], base[fit], contact_xy, base[contact_mask])
+        band = ~rock_mask & (np.abs(base) <= half)
+        support = pts[pedestal_mask & band, :2] if neck is not None else None
+        contact_xy = clip_to_seat_hole(contact_xy, self._flat_seat(pts, band, contact_xy, seat),
+                                       support_xy=support)
         return Segmentation("ok", "", axis, spacing, ground, ground_mask, rock_mask, pedestal_mask,
-                            contact_mask, contact_z, neck is not None, contact_xy)
+                            contact_mask, contact_z, neck is not None, contact_xy, seat)
+
+    @staticmethod
+    def _flat_seat(pts: FloatArray, candidates: BoolArray, contact_xy: FloatArray, seat: GroundPlane,
+                   k: int = 12, max_tilt_deg: float = 30.0) -> FloatArray:
+        """xy of the seat points near the contact whose surface is parallel to the seat.
+
+        A point of the rock's own flank can lie within the seat band (a flank
+        leaning in reaches below the band's top inside the contact line); its
+        local normal (smallest principal axis of its ``k`` nearest points) is
+        tilted, the seat's is not.
+        """
+        c = contact_xy.mean(axis=0)
+        reach = float(np.linalg.norm(contact_xy - c, axis=1).max()) + 0.05
+        idx = np.flatnonzero(candidates & (np.linalg.norm(pts[:, :2] - c, axis=1) <= reach))
+        if len(idx) == 0:
+            return np.zeros((0, 2))
+        _, nb = cKDTree(pts).query(pts[idx], k=min(k, len(pts)))
+        local = pts[nb] - pts[nb].mean(axis=1, keepdims=True)
+        _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", local, local))
+        normal = vecs[:, :, 0]
+        flat = np.abs(normal @ seat.normal) >= np.cos(np.radians(max_tilt_deg))
+        return np.asarray(pts[idx[flat], :2])
+
+    def _seat(self, body: FloatArray, neck_z: float, slice_h: float, rng: np.random.Generator) -> GroundPlane:
+        """The plane the rock sits on at a neck: the pedestal's top where it is seen, else horizontal."""
+        near = body[np.abs(body[:, 2] - neck_z) <= 3.0 * slice_h]
+        top = fit_ground_plane(near, 0.5 * self.tol, rng) if len(near) >= 30 else None
+        if top is not None and top.n_inliers >= 30:
+            centre = near[:, :2].mean(axis=0)
+            if abs(float(top.z_at(centre)) - neck_z) <= 2.0 * slice_h:
+                return top
+        return GroundPlane(np.array([0.0, 0.0, 1.0]), -neck_z, 0)
 
 
 def extrapolate_contact(flank_xy: FloatArray, flank_h: FloatArray, contact_xy: FloatArray,
@@ -335,6 +389,47 @@ def extrapolate_contact(flank_xy: FloatArray, flank_h: FloatArray, contact_xy: F
     sc = (np.floor((np.arctan2(dc[:, 1], dc[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int)) % sectors
     unit = dc / np.maximum(rc, 1e-12)[:, None]
     return np.asarray(contact_xy - (k[sc] * contact_h)[:, None] * unit)
+
+
+def clip_to_seat_hole(contact_xy: FloatArray, seat_xy: FloatArray, sectors: int = 48,
+                      min_seat: int = 3, support_xy: FloatArray | None = None) -> FloatArray:
+    """Pull contact points in to where the seat (ground or pedestal top) is seen.
+
+    The rock cannot rest where the surface it stands on is visible. Around the
+    centroid ``c`` of the contact points, in each of ``sectors`` angular
+    sectors holding at least ``min_seat`` seat points, the hole's radius is the
+    distance of the nearest seat point; contact points farther out in that
+    sector move radially in to it. A shallow flank, whose band of points
+    within the tolerance reaches far beyond the true contact, is cut back to
+    the edge of the seen seat; elsewhere nothing changes. On a pedestal,
+    ``support_xy`` are the pedestal's points in the seat band: the rock cannot
+    rest beyond the pedestal's top either, so in sectors with at least
+    ``min_seat`` of them contact points are also pulled in to their farthest.
+    """
+    if len(seat_xy) == 0 and (support_xy is None or len(support_xy) == 0):
+        return contact_xy
+    c = contact_xy.mean(axis=0)
+    reach = float(np.linalg.norm(contact_xy - c, axis=1).max()) + 0.05
+    d = seat_xy - c
+    r = np.linalg.norm(d, axis=1)
+    keep = r <= reach
+    d, r = d[keep], r[keep]
+    s = (np.floor((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int)) % sectors
+    hole = np.full(sectors, np.inf)
+    np.minimum.at(hole, s, r)
+    hole[np.bincount(s, minlength=sectors) < min_seat] = np.inf
+    if support_xy is not None and len(support_xy):
+        ds = support_xy - c
+        ss = (np.floor((np.arctan2(ds[:, 1], ds[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int)) % sectors
+        rim = np.zeros(sectors)
+        np.maximum.at(rim, ss, np.linalg.norm(ds, axis=1))
+        rim[np.bincount(ss, minlength=sectors) < min_seat] = np.inf
+        hole = np.minimum(hole, rim)
+    dc = contact_xy - c
+    rc = np.linalg.norm(dc, axis=1)
+    sc = (np.floor((np.arctan2(dc[:, 1], dc[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int)) % sectors
+    scale = np.minimum(1.0, hole[sc] / np.maximum(rc, 1e-12))
+    return np.asarray(c + dc * scale[:, None])
 
 
 def _collinear(xy: FloatArray) -> bool:

@@ -1,0 +1,111 @@
+"""Fragility of the simulator's PBRs (rock on a pedestal on rolling terrain) against the simulator's truth.
+
+Each world's meshes are sampled like a clean dense reconstruction (1.2 cm),
+with the faces a camera cannot see left out (the rock's seat on the pedestal),
+and the terrain around them. The truth is pbrcli.sim.truth's: volume and
+centre of mass of the rock's mesh, alpha from its contact polygon.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.path import Path as PolyPath
+from scipy.spatial import ConvexHull
+
+from pbrcli.analysis.fragility import FragilityAnalyzer
+from pbrcli.sim.scenario import parse_scenario
+from pbrcli.sim.truth import pbr_truth
+from pbrcli.sim.world import PbrModel, World, build_world
+
+SCENARIO = """
+name = "fragility_test"
+seed = 11
+[area]
+min = [-12.0, -12.0]
+max = [12.0, 12.0]
+margin = 4.0
+resolution = 0.25
+relief = 0.5
+wavelength = 25.0
+[[pbr]]
+position = [-7.0, -6.0]
+size = 1.4
+aspect = 0.85
+pedestal_height = 0.7
+contact_fraction = 0.3
+[[pbr]]
+position = [0.0, -6.0]
+size = 1.0
+aspect = 1.3
+pedestal_height = 0.5
+contact_fraction = 0.25
+[[pbr]]
+position = [7.0, -6.0]
+size = 1.8
+aspect = 0.6
+pedestal_height = 1.0
+contact_fraction = 0.4
+[[pbr]]
+position = [-7.0, 6.0]
+size = 1.2
+aspect = 1.0
+pedestal_height = 0.6
+contact_fraction = 0.2
+tilt_deg = 10.0
+[[pbr]]
+position = [7.0, 6.0]
+size = 1.5
+aspect = 0.9
+pedestal_height = 0.8
+contact_fraction = 0.35
+"""
+
+
+def sample(vertices: np.ndarray, triangles: np.ndarray, spacing: float, rng: np.random.Generator) -> np.ndarray:
+    tri = vertices[triangles]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    n = int(area.sum() / spacing**2)
+    f = rng.choice(len(triangles), n, p=area / area.sum())
+    a, b = rng.random(n), rng.random(n)
+    flip = a + b > 1
+    a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
+    return tri[f, 0] + a[:, None] * (tri[f, 1] - tri[f, 0]) + b[:, None] * (tri[f, 2] - tri[f, 0])
+
+
+def pbr_cloud(pbr: PbrModel, world: World, rng: np.random.Generator) -> np.ndarray:
+    rock = sample(pbr.rock.vertices, pbr.rock.triangles, 0.012, rng)
+    rock = rock[rock[:, 2] > pbr.contact_z + 1e-4]  # its seat is hidden
+    ped = sample(pbr.pedestal.vertices, pbr.pedestal.triangles, 0.012, rng)
+    seat = pbr.contact_xy[ConvexHull(pbr.contact_xy).vertices]
+    ped = ped[~(PolyPath(seat).contains_points(ped[:, :2]) & (ped[:, 2] > pbr.contact_z - 1e-3))]
+    ped = ped[ped[:, 2] > world.heightfield.height_at(ped[:, :2])]  # its buried half is not seen
+    g = rng.uniform(-2.5, 2.5, size=(40000, 2)) + np.array(pbr.position)
+    foot = pbr.pedestal.vertices[:, :2]
+    g = g[~PolyPath(foot[ConvexHull(foot).vertices]).contains_points(g)]
+    return np.vstack([rock, ped, np.column_stack([g, world.heightfield.height_at(g)])])
+
+
+@pytest.fixture(scope="module")
+def world() -> World:
+    return build_world(parse_scenario(SCENARIO, Path("fragility_test.toml")))
+
+
+@pytest.mark.parametrize("index", range(5))
+def test_simulated_pbr_alpha_volume_com(world: World, index: int) -> None:
+    pbr = world.pbrs[index]
+    truth = pbr_truth(pbr, world)
+    cloud = pbr_cloud(pbr, world, np.random.default_rng(index))
+    res = FragilityAnalyzer(surface="convex_hull").step(cloud, np.random.default_rng(0),
+                                                        np.array(truth["b_cylinder"]["centre"][:2]))
+    assert res.ok, res.reason
+    assert res.on_pedestal
+    assert res.contact_z == pytest.approx(truth["contact_z"], abs=0.01)
+    # Measured errors on these five: 0.14, 0.82, -1.37, 0.34, 1.29 deg (the contact of a flat
+    # seat under shallow flanks is where the seen seat ends: see docs/fragility.md).
+    assert res.alpha_deg == pytest.approx(truth["alpha_deg"], abs=1.5)
+    assert res.volume == pytest.approx(truth["volume"], rel=0.05)
+    assert res.centre_of_mass is not None
+    np.testing.assert_allclose(res.centre_of_mass, truth["centre_of_mass"], atol=0.02)
