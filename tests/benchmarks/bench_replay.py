@@ -7,7 +7,9 @@ process (so that the peak resident memory, ``ru_maxrss``, is the replay's
 own), with and without the Rerun recording, side by side in one run; and
 the shipped sample log ``sample_data/granite_dells.bag`` when it exists
 (and any logs named in ``$PBRMAP_BENCH_LOGS``, separated by ``:``).
-Imports are done before the clock starts. Prints the figures; asserts
+Imports are done before the clock starts; wall-clock and CPU time
+(``process_time``, less sensitive to other load on a shared machine) are
+both printed. Prints the figures; asserts
 nothing about time. Run with ``make bench`` or
 ``python tests/benchmarks/bench_replay.py``.
 """
@@ -37,11 +39,11 @@ log, run, record, trace = sys.argv[1], sys.argv[2], sys.argv[3] == "1", sys.argv
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 if trace:
     tracemalloc.start()
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 r = replay_log([log], run, Config(), record=record)
-elapsed = time.perf_counter() - t0
+elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
 peak_py = tracemalloc.get_traced_memory()[1] if trace else 0
-print(json.dumps({"elapsed": elapsed, "duration": r.info["end"] - r.info["start"],
+print(json.dumps({"elapsed": elapsed, "cpu": cpu, "duration": r.info["end"] - r.info["start"],
                   "maxrss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, "base_kb": base,
                   "py_peak_bytes": peak_py, "frames": r.info["summary"]["frames_used"],
                   "targets": r.info["summary"]["targets_by_state"]}))
@@ -70,17 +72,19 @@ def test_replay_speed_and_memory() -> None:
         folder = Path(tmp)
         logs = _write_logs(folder)
         print(f"\nreplay benchmark (load average {os.getloadavg()[0]:.1f}; 2 cores shared)")
-        print(f"{'log':>8} {'record':>6} {'frames':>6} {'elapsed s':>9} {'x real time':>11} "
-              f"{'maxrss MB':>9} {'after imports MB':>16} {'python peak MB':>14}")
+        print(f"{'log':>8} {'record':>6} {'frames':>6} {'wall s':>7} {'x real time':>11} {'cpu s':>6} "
+              f"{'x (cpu)':>7} {'maxrss MB':>9} {'after imports MB':>16} {'python peak MB':>14}")
         if SAMPLE_LOG.is_file():  # the shipped sample log (pbrmap simulate granite_dells), when made
             logs.append(SAMPLE_LOG)
         logs += [Path(p) for p in os.environ.get("PBRMAP_BENCH_LOGS", "").split(os.pathsep) if p]
         for log in logs:
+            _replay(log, folder / "RUN", False)  # warm the page cache: the first read of a log is slower
             for record in (False, True):
                 r = _replay(log, folder / "RUN", record)
                 traced = _replay(log, folder / "RUN", record, trace=True)
                 print(f"{r['duration']:>7.0f}s {('yes' if record else 'no'):>6} {r['frames']:>6} "
-                      f"{r['elapsed']:>9.2f} {r['duration'] / r['elapsed']:>11.0f} {r['maxrss_kb'] / 1024:>9.0f} "
+                      f"{r['elapsed']:>7.2f} {r['duration'] / r['elapsed']:>11.0f} {r['cpu']:>6.2f} "
+                      f"{r['duration'] / r['cpu']:>7.0f} {r['maxrss_kb'] / 1024:>9.0f} "
                       f"{r['base_kb'] / 1024:>16.0f} {traced['py_peak_bytes'] / 2**20:>14.1f}")
 
 
