@@ -10,13 +10,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import onnx
 import pytest
+from onnx import TensorProto, helper, numpy_helper
 
 from pbrcli.data import Image
 from pbrcli.perception.detector import DetectorError, OnnxDetector, letterbox_params, resolve_layout
-
-onnx = pytest.importorskip("onnx")
-from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 
 
 def constant_model(path: Path, const: np.ndarray, input_hw: tuple[int, int] = (64, 64)) -> Path:
