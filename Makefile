@@ -54,8 +54,9 @@ pytest: venv browser
 
 test: lint typecheck pytest
 
+# Every benchmark, each in its own process (its own peak memory); figures go into docs/performance.md.
 bench: venv
-	$(BIN)/python -m pytest -q -p no:cacheprovider tests/benchmarks -s
+	$(BIN)/python tests/benchmarks/run_all.py --write docs/performance.md
 
 clean:
 	rm -rf $(VENV) $(DEMO_RUN) .pytest_cache .mypy_cache .ruff_cache
