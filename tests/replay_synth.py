@@ -116,7 +116,7 @@ GPS_TOPIC = "/mavros/global_position/global"
 def write_log(path: Path, f: Flight, fmt: str = "ros1", cfg: Config | None = None, t0: float = 100.0,
               camera_info: CameraModel | None | bool = True, tf_static: bool = True, poses: bool = True,
               detections: bool = True, images_every: int = 0, image_size: tuple[int, int] | None = None,
-              extra: Callable[[Any], None] | None = None, gps: bool = True) -> Path:
+              extra: Callable[[Any], None] | None = None, gps: bool = True, compressed: bool = False) -> Path:
     """Write the synthetic flight as a real log with pbrmap's LogWriter.
 
     camera_info: True writes the true camera at 1 Hz, a CameraModel writes that
@@ -146,14 +146,16 @@ def write_log(path: Path, f: Flight, fmt: str = "ros1", cfg: Config | None = Non
             if kind == "pose" and poses:
                 assert isinstance(msg, PoseStamped)
                 w.write_pose(POSE_TOPIC, msg)
-            elif kind == "det" and detections:
+            elif kind == "det":
                 assert isinstance(msg, Detections)
-                _write_darknet_late(w, msg, lt)
+                if detections:
+                    _write_darknet_late(w, msg, lt)
                 n_det += 1
                 if images_every and n_det % images_every == 0:
                     wh = image_size or (cam.width, cam.height)
-                    w.write_image(COLOR_TOPIC, Image(msg.t, np.full((wh[1], wh[0], 3), 90, np.uint8),
-                                                     frame_id="camera_color_optical_frame"))
+                    w.write_image(COLOR_TOPIC + ("/compressed" if compressed else ""),
+                                  Image(msg.t, np.full((wh[1], wh[0], 3), 90, np.uint8),
+                                        frame_id="camera_color_optical_frame"), compressed=compressed)
         if gps:
             from pbrcli.data import GpsFix
 

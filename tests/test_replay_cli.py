@@ -171,3 +171,30 @@ def test_same_log_config_and_seed_give_byte_identical_runs(good_log: Path, tmp_p
     for f in ("targets.json", "events.jsonl", "run.json", "poses.npy", "config.toml"):
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
     assert load_run(tmp_path / "a").info["seed"] == 3
+
+
+def test_replay_with_an_onnx_detector_on_the_logged_images(tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("onnx")
+    from test_detector import constant_model
+
+    # one candidate at the centre of the 64 x 64 input: an 80 x 80 px box in the 640 x 480 image
+    cand = np.zeros((1, 20, 6))  # YOLOv5 layout: cx, cy, w, h, objectness, p(pbr); the rest score 0
+    cand[0, 0] = [32.0, 32.0, 8.0, 8.0, 0.9, 0.9]
+    model = constant_model(tmp_path / "det.onnx", cand)
+    log = rs.write_log(tmp_path / "img.bag", rs.Flight(duration=15.0), "ros1", images_every=1, compressed=True,
+                       detections=False)
+    run = tmp_path / "RUN"
+    assert cli("replay", str(log), "-o", str(run), "-q", "--no-recording", "--detector", str(model),
+               "--detector-input", "64") == 0
+    r = load_run(run)
+    s = r.info["summary"]
+    assert s["detection_messages"] == 150 and s["frames_used"] == 150 and s["boxes_used"] == 150
+    assert r.info["detector"] == str(model)
+    assert r.targets and r.targets[0]["observations"][0]["box"] == pytest.approx([280.0, 200.0, 360.0, 280.0])
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(b"not a model")
+    capsys.readouterr()
+    assert cli("replay", str(log), "-o", str(tmp_path / "RUN2"), "-q", "--detector", str(junk)) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(junk) in err[0]

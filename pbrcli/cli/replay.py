@@ -34,9 +34,19 @@ def _role_overrides(items: tuple[str, ...]) -> dict[str, str]:
 @click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=None,
               help="Seed of the run's random generator (overrides the configuration's seed).")
 @click.option("--no-recording", is_flag=True, help="Do not write recording.rrd.")
+@click.option("--detector", "detector_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Run this YOLO-style ONNX model on the logged colour images instead of reading logged boxes.")
+@click.option("--detector-conf", type=click.FloatRange(0.0, 1.0), default=0.25, show_default=True,
+              help="Detector confidence threshold.")
+@click.option("--detector-nms", type=click.FloatRange(0.0, 1.0), default=0.45, show_default=True,
+              help="Detector non-maximum suppression IoU threshold.")
+@click.option("--detector-input", type=click.IntRange(32, 4096), default=640, show_default=True,
+              help="Detector input size (px, square).")
 @quiet_option
 def command(logs: tuple[Path, ...], run_dir: Path, config_path: Path | None, overrides: tuple[str, ...],
-            topics: tuple[str, ...], images: bool, seed: int | None, no_recording: bool, quiet: bool) -> None:
+            topics: tuple[str, ...], images: bool, seed: int | None, no_recording: bool,
+            detector_path: Path | None, detector_conf: float, detector_nms: float, detector_input: int,
+            quiet: bool) -> None:
     """Replay LOG (ROS 1 bags, a ROS 2 bag, or an MCAP file) through SORT and 3D points tracking.
 
     Writes RUN/targets.json, events.jsonl, poses.npy, points/, config.toml,
@@ -52,6 +62,11 @@ def command(logs: tuple[Path, ...], run_dir: Path, config_path: Path | None, ove
     if seed is not None:
         cfg = dataclasses.replace(cfg, seed=seed)
     roles = _role_overrides(topics)
+    detector = None
+    if detector_path is not None:
+        from pbrcli.perception.detector import OnnxDetector
+
+        detector = OnnxDetector(detector_path, detector_conf, detector_nms, detector_input)
     # the bar appears with the first progress report, so that errors found while
     # opening the log print their one line alone
     bars: list[Any] = []
@@ -65,7 +80,7 @@ def command(logs: tuple[Path, ...], run_dir: Path, config_path: Path | None, ove
 
     try:
         result = replay_log(list(logs), run_dir, cfg, role_overrides=roles, images=images,
-                            record=not no_recording, progress=progress)
+                            record=not no_recording, progress=progress, detector=detector)
     finally:
         for bar in bars:
             bar.close()

@@ -207,8 +207,12 @@ class Replay:
         self.counts.detection_messages += 1
         self._run_frames(self.frames.add_detections(det, log_time))
 
-    def image(self, image: Image, log_time: float) -> None:
-        """A decoded colour image (only when images are recorded or detected on)."""
+    def image(self, image: Image, log_time: float) -> bool:
+        """A decoded colour image (only when images are recorded or detected on).
+
+        Returns False (and counts a ``bad_message``) when its size disagrees
+        with the camera model; such an image is neither recorded nor detected on.
+        """
         self._advance(log_time, False)
         self.counts.images += 1
         if (image.width, image.height) != (self.camera.width, self.camera.height):
@@ -216,9 +220,10 @@ class Replay:
             self.events.add({"t": image.t, "kind": "bad_message", "topic": "color",
                              "reason": f"image size {image.width}x{image.height} disagrees with CameraInfo "
                                        f"{self.camera.width}x{self.camera.height}"})
-            return
+            return False
         for r in self.recorders:
             r.image(image)
+        return True
 
     def other(self, log_time: float) -> None:
         """Any other message: only advances the clock."""

@@ -148,7 +148,8 @@ def _camera_dict(cam: CameraModel) -> dict[str, Any]:
 
 def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
                role_overrides: Mapping[str, str] | None = None, images: bool = False,
-               record: bool = True, progress: Callable[[float, float], None] | None = None) -> ReplayResult:
+               record: bool = True, progress: Callable[[float, float], None] | None = None,
+               detector: Any = None) -> ReplayResult:
     """Replay the log at ``paths`` into the RUN folder ``run_dir``.
 
     Raises :class:`~pbrcli.errors.MissingRoleError` when the log has no pose
@@ -157,6 +158,11 @@ def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
     frames without a pose, bad boxes, images of the wrong size) is counted,
     written to events.jsonl and summarised, and the replay goes on.
     ``progress(seconds_done, seconds_total)`` (s of log time) is called as the stream advances.
+
+    With a ``detector`` (an object with ``step(Image) -> Detections``, e.g.
+    :class:`~pbrcli.perception.detector.OnnxDetector`) the boxes come from
+    running it on the log's colour images, stamped with each image's stamp,
+    and the detections topic is not read.
     """
     from pbrcli.io.logs import open_log
     from pbrcli.io.messages import to_detections, to_image, to_pose
@@ -169,7 +175,11 @@ def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
             raise MissingRoleError("nothing usable: the log has no vehicle pose topic "
                                    "(geometry_msgs/PoseStamped, e.g. /mavros/local_position/pose); "
                                    "name one with --topic pose=NAME", reader.path)
-        if roles.detections is None:
+        if detector is not None and roles.color is None:
+            raise MissingRoleError("nothing usable for --detector: the log has no colour image topic "
+                                   "(sensor_msgs/Image or CompressedImage); name one with --topic color=NAME",
+                                   reader.path)
+        if detector is None and roles.detections is None:
             raise MissingRoleError("nothing usable: the log has no detections topic "
                                    "(darknet_ros_msgs/BoundingBoxes or vision_msgs/Detection2DArray); "
                                    "name one with --topic detections=NAME", reader.path)
@@ -177,7 +187,9 @@ def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
         cam_frame = camera.frame_id
         T_b_c, T_source, T_note = _extrinsic(reader, roles.tf_static, cam_frame, cfg)
         gps = _gps_origin(reader, roles.gps)
-        det_rate = _detection_rate(reader, roles.detections)
+        det_topic = roles.color if detector is not None else roles.detections
+        assert det_topic is not None
+        det_rate = _detection_rate(reader, det_topic)
         run_id = log_digest(reader.paths)
 
         with RunWriter(run_dir) as writer:
@@ -201,7 +213,7 @@ def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
                                 f"({camera.width}x{camera.height}, hfov {cfg.camera.hfov_deg} deg)", t0)
                 if T_note:
                     replay.warn(T_note, t0)
-                _stream(reader, roles, replay, images, progress, to_pose, to_detections, to_image)
+                _stream(reader, roles, replay, images, progress, to_pose, to_detections, to_image, detector)
                 counts = replay.finish()
             except BaseException:
                 for r in recorders:
@@ -221,6 +233,7 @@ def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
                 "start": reader.start, "end": reader.end, "seed": cfg.seed,
                 "sort": dict(zip(("min_hits", "max_age"), _sort_frames(cfg, det_rate), strict=True)),
                 "detection_rate_hz": det_rate,
+                "detector": None if detector is None else str(getattr(detector, "path", type(detector).__name__)),
                 "motion": _motion_info(replay),
                 "summary": summary_dict(counts, targets, reader.duration),
             }
@@ -246,14 +259,15 @@ def _sort_frames(cfg: Config, rate: float) -> tuple[int, int]:
 
 def _stream(reader: Any, roles: TopicRoles, replay: Replay, images: bool,
             progress: Callable[[float, float], None] | None,
-            to_pose: Callable[..., Any], to_detections: Callable[..., Any], to_image: Callable[..., Any]) -> None:
-    """The one pass over the log: poses, detections (and colour images when asked)."""
-    topics = [roles.pose, roles.detections]
-    if images and roles.color is not None:
-        topics.append(roles.color)
-    pose_t, det_t, img_t = roles.pose, roles.detections, roles.color if images else None
+            to_pose: Callable[..., Any], to_detections: Callable[..., Any], to_image: Callable[..., Any],
+            detector: Any = None) -> None:
+    """The one pass over the log: poses, detections (or colour images for the detector, or to record)."""
+    pose_t = roles.pose
+    det_t = None if detector is not None else roles.detections
+    img_t = roles.color if (images or detector is not None) else None
+    topics = [t for t in (pose_t, det_t, img_t) if t is not None]
     last_progress = -np.inf
-    for msg in reader.messages([t for t in topics if t is not None]):
+    for msg in reader.messages(topics):
         lt = msg.log_time
         topic = msg.topic
         try:
@@ -263,7 +277,9 @@ def _stream(reader: Any, roles: TopicRoles, replay: Replay, images: bool,
             elif topic == det_t:
                 replay.detections(to_detections(decoded, msg.msgtype), lt)
             elif topic == img_t:
-                replay.image(to_image(decoded, msg.msgtype), lt)
+                image = to_image(decoded, msg.msgtype)
+                if replay.image(image, lt) and detector is not None:
+                    replay.detections(detector.step(image), lt)
             else:
                 replay.other(lt)
         except BadMessage as exc:
