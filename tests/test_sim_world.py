@@ -101,3 +101,14 @@ def test_real_rock_mesh_as_a_pbr(shared_dir: Path, tmp_path: Path) -> None:
     # The manifest gives about 0.12 m^3 for this specimen; the basal cut removes a little.
     assert 0.08 < p["volume"] < 0.13
     assert p["alpha_deg"] > 0.0
+
+
+def test_open_mesh_file_is_refused(tmp_path: Path) -> None:
+    from pbrcli.sim.shapes import box
+
+    v, t = box((0.5, 0.5, 0.5))
+    lines = [f"v {x} {y} {z}" for x, y, z in v] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in t[:-2]]
+    (tmp_path / "open.obj").write_text("\n".join(lines) + "\n")
+    sc = parse(BASE.replace("size = 1.2\n", "size = 1.2\nmesh = \"open.obj\"\n", 1), tmp_path)
+    with pytest.raises(ScenarioError, match="not closed"):
+        build_world(sc)  # type: ignore[arg-type]
