@@ -153,3 +153,26 @@ def test_closed_check_accepts_balanced_and_refuses_open_meshes() -> None:
     _, tris = convex_hull_mesh(box(1.0, 1.0, 1.0))
     assert _closed(tris)
     assert not _closed(tris[1:])  # one face missing: a hole
+
+
+def _rock_over_pedestal(gap: float) -> np.ndarray:
+    rng = np.random.default_rng(5)
+    pedestal = sample_cloud(box(0.9, 0.9, 0.6), rng)
+    hidden = (np.abs(pedestal[:, :2]).max(axis=1) < 0.25) & (pedestal[:, 2] > 0.59)
+    pedestal = pedestal[~hidden]  # the seat under the rock is never seen
+    rock = sample_cloud(box(0.5, 0.5, 0.8), rng, ground_margin=0.0)
+    rock = rock[rock[:, 2] > gap] + [0, 0, 0.6]  # its lowest `gap` m not reconstructed
+    return np.vstack([pedestal, rock])
+
+
+def test_rock_not_joined_to_its_pedestal_sits_on_the_pedestal_top() -> None:
+    r = FragilityAnalyzer(surface="convex_hull").step(_rock_over_pedestal(0.04), np.random.default_rng(0))
+    assert r.ok, r.reason
+    assert r.on_pedestal and r.contact_z == pytest.approx(0.6, abs=0.01)
+    assert r.contact_area == pytest.approx(0.25, rel=0.1)
+
+
+def test_rock_far_above_its_pedestal_has_no_base() -> None:
+    r = FragilityAnalyzer(surface="convex_hull").step(_rock_over_pedestal(0.2), np.random.default_rng(0))
+    assert r.status == "no_base" and r.alpha is None
+    assert "pedestal" in r.reason and "0.2" in r.reason

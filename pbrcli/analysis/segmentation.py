@@ -22,8 +22,10 @@ in metres):
    the height above the ground; points with ``h <= contact_tolerance / 2``
    are ground.
 3. **Rock.** Points with ``h > contact_tolerance / 2`` are linked when closer
-   than ``link_factor`` times the median point spacing; the largest connected
-   part is the standing body. Its horizontal width profile (square root of the
+   than ``link_factor`` times the median point spacing; the connected part
+   that reaches highest (of those with at least 5 % of the points) is the
+   standing body. If it floats more than ``max_base_gap`` above the ground,
+   the points under it form a separate pedestal whose top is the seat. Its horizontal width profile (square root of the
    convex-hull area of thin z slices) is searched for a *neck*: an inner slice
    narrower than ``neck_ratio`` times the widest slice both below and above
    it. Where there is one, the body is a balanced rock on a pedestal, cut by
@@ -161,6 +163,26 @@ def largest_component(points: FloatArray, link: float) -> BoolArray:
     return np.asarray(labels == np.argmax(np.bincount(labels)))
 
 
+def top_component(points: FloatArray, heights: FloatArray, link: float, min_size: int) -> BoolArray:
+    """Mask of the connected part (links shorter than ``link``) that reaches highest.
+
+    Parts smaller than ``min_size`` points (stray points, twigs) are passed
+    over unless nothing is larger. A balanced rock is the top of its stack,
+    whether or not the reconstruction joined it to its pedestal.
+    """
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, dtype=bool)
+    pairs = cKDTree(points).query_pairs(link, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    sizes = np.bincount(labels)
+    top = np.full(len(sizes), -np.inf)
+    np.maximum.at(top, labels, heights)
+    top[sizes < min(min_size, sizes.max())] = -np.inf
+    return np.asarray(labels == np.argmax(top))
+
+
 def width_profile(points: FloatArray, slice_height: float, min_points: int = 6) -> tuple[FloatArray, FloatArray]:
     """Horizontal width along z: slice centres (m) and sqrt(convex-hull area) of each slice (m).
 
@@ -283,16 +305,25 @@ class Segmenter:
         if len(above_idx) < self.min_points // 4:
             return Segmentation("too_sparse", f"only {len(above_idx)} points stand above the ground",
                                 axis, spacing, ground, ground_mask)
-        body = above_idx[largest_component(pts[above_idx], self.link_factor * spacing)]
+        body = above_idx[top_component(pts[above_idx], h[above_idx], self.link_factor * spacing,
+                                       max(self.min_points // 4, len(above_idx) // 20))]
         body_pts = pts[body]
         height = float(body_pts[:, 2].max() - body_pts[:, 2].min())
         slice_h = max(2.0 * spacing, height / 40.0)
         centres, widths = width_profile(body_pts, slice_h)
         neck = find_neck(centres, widths, self.neck_ratio)
         seat = ground if neck is None else self._seat(body_pts, float(centres[neck]), slice_h, rng)
-        base = seat.height(pts)
         rock_mask = np.zeros(len(pts), dtype=bool)
         pedestal_mask = np.zeros(len(pts), dtype=bool)
+        apart = None
+        if neck is None and float(h[body].min()) - self.tol > self.max_base_gap:
+            # The body floats: a pedestal under it that the reconstruction did not join to it?
+            apart = self._pedestal_below(pts, ~ground_mask, body, slice_h, rng)
+            if apart is not None:
+                seat, ped_idx = apart
+                pedestal_mask[ped_idx] = True
+        on_pedestal = neck is not None or apart is not None
+        base = seat.height(pts)
         if neck is None:
             rock_mask[body] = True
         else:
@@ -307,25 +338,27 @@ class Segmenter:
         contact_z = float(seat.z_at(pts[rock_mask, :2].mean(axis=0)))
         low = float(base[rock_mask].min())
         if low - self.tol > self.max_base_gap:
-            return Segmentation("no_base", f"the rock's lowest point is {low - self.tol:.2f} m above the contact band: "
+            what = "the top of the pedestal under it" if on_pedestal else "the ground"
+            return Segmentation("no_base", f"the rock's lowest reconstructed point is {low:.2f} m above {what} "
+                                f"(more than {self.max_base_gap:.2f} m over the {self.tol} m contact band): "
                                 "its base was not reconstructed", axis, spacing, ground, ground_mask,
-                                rock_mask, pedestal_mask, None, contact_z, neck is not None, None, seat)
+                                rock_mask, pedestal_mask, None, contact_z, on_pedestal, None, seat)
         contact_mask = rock_mask & (base <= max(self.tol, low + half))
         n_contact = int(contact_mask.sum())
         if n_contact < 3 or _collinear(pts[contact_mask, :2]):
             return Segmentation("no_base", f"{n_contact} contact points within {self.tol} m: no contact area",
                                 axis, spacing, ground, ground_mask, rock_mask, pedestal_mask, contact_mask,
-                                contact_z, neck is not None, None, seat)
+                                contact_z, on_pedestal, None, seat)
         contact_xy = pts[contact_mask, :2]
         if self.extrapolate:
             fit = rock_mask & (base <= max(self.tol, low + half) + 3.0 * self.tol)
             contact_xy = extrapolate_contact(pts[fit, :2], base[fit], contact_xy, base[contact_mask])
         band = ~rock_mask & (np.abs(base) <= half)
-        support = pts[pedestal_mask & band, :2] if neck is not None else None
+        support = pts[pedestal_mask & band, :2] if on_pedestal else None
         contact_xy = clip_to_seat_hole(contact_xy, self._flat_seat(pts, band, contact_xy, seat),
                                        support_xy=support)
         return Segmentation("ok", "", axis, spacing, ground, ground_mask, rock_mask, pedestal_mask,
-                            contact_mask, contact_z, neck is not None, contact_xy, seat)
+                            contact_mask, contact_z, on_pedestal, contact_xy, seat)
 
     @staticmethod
     def _flat_seat(pts: FloatArray, candidates: BoolArray, contact_xy: FloatArray, seat: GroundPlane,
@@ -348,6 +381,30 @@ class Segmenter:
         normal = vecs[:, :, 0]
         flat = np.abs(normal @ seat.normal) >= np.cos(np.radians(max_tilt_deg))
         return np.asarray(pts[idx[flat], :2])
+
+    def _pedestal_below(self, pts: FloatArray, above: BoolArray, body: NDArray[np.intp], slice_h: float,
+                        rng: np.random.Generator) -> tuple[GroundPlane, NDArray[np.intp]] | None:
+        """The top plane of a separate pedestal under a floating body, and the pedestal's points.
+
+        The pedestal is the points above the ground, not in the body, under
+        the body's footprint and below its lowest point; its top is the
+        RANSAC plane of its highest three slices.
+        """
+        inside = np.zeros(len(pts), dtype=bool)
+        inside[body] = True
+        centre = pts[body, :2].mean(axis=0)
+        reach = float(np.linalg.norm(pts[body, :2] - centre, axis=1).max())
+        z_low = float(pts[body, 2].min())
+        under = np.flatnonzero(above & ~inside & (pts[:, 2] < z_low)
+                               & (np.linalg.norm(pts[:, :2] - centre, axis=1) <= reach))
+        if len(under) < 30:
+            return None
+        top_z = float(pts[under, 2].max())
+        top = under[pts[under, 2] >= top_z - 3.0 * slice_h]
+        plane = fit_ground_plane(pts[top], 0.5 * self.tol, rng) if len(top) >= 30 else None
+        if plane is None or plane.n_inliers < 30:
+            plane = GroundPlane(np.array([0.0, 0.0, 1.0]), -top_z, len(top))
+        return plane, under
 
     def _seat(self, body: FloatArray, neck_z: float, slice_h: float, rng: np.random.Generator) -> GroundPlane:
         """The plane the rock sits on at a neck: the pedestal's top where it is seen, else horizontal."""
