@@ -85,6 +85,7 @@ def test_run_without_reconstructions_reports_what_replay_found(tmp_path: Path) -
     assert all("reconstruct" in x["reason"] for x in r)
     html = (run / "report" / "index.html").read_text(encoding="utf-8")
     assert html.count("not reconstructed") >= 2 and "not georeferenced" in html
+    assert html.count("tracked 3D points from replay") == 2  # what replay found, drawn
     gj = json.loads((run / "report" / "pbrs.geojson").read_text())
     assert "local ENU" in gj["pbrmap_coordinates"]
     assert gj["features"][0]["geometry"]["coordinates"][:2] == pytest.approx([SEVEN[0].xy[0], SEVEN[0].xy[1]])

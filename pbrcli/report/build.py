@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from pbrcli import __version__
 from pbrcli.analysis.fragility import LABEL_CONTACT, FragilityAnalyzer, FragilityResult
 from pbrcli.config import Config
+from pbrcli.errors import RunFolderError
 from pbrcli.io.atomic import write_json, write_text
 from pbrcli.pipeline.run_folder import jsonable, load_run
 from pbrcli.report import exports, figures
@@ -96,7 +97,8 @@ def analyse_target(target: TargetInput, cfg: Config, surface: str = "poisson") -
     return result, "analysed" if result.ok else result.status.replace("_", " "), result.reason
 
 
-def _figures(entry_target: TargetInput, fr: FragilityResult | None, run: RunInput, t_end: float) -> dict[str, str]:
+def _figures(entry_target: TargetInput, fr: FragilityResult | None, run: RunInput, t_end: float,
+             tracked: FloatArray | None = None) -> dict[str, str]:
     figs: dict[str, str] = {}
     rec = entry_target.record
     states = [(float(s["t"]), str(s["state"])) for s in rec.get("states") or [] if "t" in s]
@@ -105,6 +107,9 @@ def _figures(entry_target: TargetInput, fr: FragilityResult | None, run: RunInpu
         figs["timeline"] = figures.state_timeline(states, seen, run.start, t_end)
     if fr is not None and fr.n_points:
         figs["views"] = figures.cloud_views(fr.points, fr.labels, fr.centre_of_mass, fr.contact_z)
+    elif tracked is not None and len(tracked):
+        # No reconstruction: show what replay had, the target's tracked 3D points.
+        figs["tracked"] = figures.cloud_views(tracked, np.full(len(tracked), 3, dtype=np.int8), None, None)
     if fr is not None and fr.ok:
         assert fr.contact_outline is not None and fr.centre_of_mass is not None
         assert fr.theta is not None and fr.alpha_theta is not None and fr.alpha is not None
@@ -163,7 +168,14 @@ def build_report(run_path: str | Path, cfg: Config | None = None, surface: str =
         else:
             position = target.centre
         wgs84 = _to_wgs84(position, origin) if origin is not None and np.all(np.isfinite(position)) else None
-        entries.append(PbrEntry(target, fr, status, reason, position, wgs84, _figures(target, fr, run, t_end)))
+        tracked = None
+        if fr is None:
+            try:
+                tracked = np.asarray(run_folder.points(target.id), dtype=float)
+            except RunFolderError:
+                tracked = None
+        entries.append(PbrEntry(target, fr, status, reason, position, wgs84,
+                                _figures(target, fr, run, t_end, tracked)))
         if progress is not None:
             progress(k + 1, len(pbr_targets))
     out = run.path / "report"
