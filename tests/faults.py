@@ -19,6 +19,7 @@ Record layouts used here (format specifications, not library code):
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -104,6 +105,18 @@ def records_of(path: Path) -> list[Record]:
     """The records of a .bag or .mcap file."""
     data = path.read_bytes()
     return ros1_records(data) if path.suffix == ".bag" else mcap_records(data)
+
+
+def content_start(path: Path, chunk: Record) -> int:
+    """The offset of the first record inside an uncompressed chunk (ROS 1 or MCAP)."""
+    with open(path, "rb") as fh:
+        fh.seek(chunk.start)
+        head = fh.read(64)
+    if path.suffix == ".bag":
+        (hlen,) = struct.unpack_from("<I", head, 0)
+        return chunk.start + 8 + hlen
+    (n,) = struct.unpack_from("<I", head, 9 + 28)  # the compression string's length
+    return chunk.start + 9 + 40 + n
 
 
 def write_truncated(src: Path, dst: Path, size: int) -> Path:
@@ -341,21 +354,33 @@ def point_log_at(run: Path, log_paths: Sequence[Path]) -> None:
     (run / "run.json").write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
 
 
-def mark_converged(run: Path, truth: Path) -> int:
-    """Give the target nearest the first true PBR the truth's b-cylinder and state converged; its id.
+def mark_converged(run: Path, truth: Path, distractor: bool = False) -> list[int]:
+    """Give the target nearest the first true PBR the truth's b-cylinder and state converged; the ids changed.
 
     The tiny simulated survey is too short for a target to converge on its
     own (its rock deregisters as unverified), so reconstruction tests take the
-    b-cylinder from the ground truth: what is tested is reading the log.
+    b-cylinder from the ground truth: what is tested is reading the log and
+    writing the RUN. With ``distractor``, the target nearest the distractor
+    gets a cylinder around it too (two targets: reconstruct runs workers).
     """
-    pbr = json.loads(truth.read_text())["pbrs"][0]
     doc = json.loads((run / "targets.json").read_text())
-    centre = np.asarray(pbr["centre"][:2])
-    best = min(doc["targets"], key=lambda t: float(np.linalg.norm(np.asarray(t["centre"][:2]) - centre)))
-    best["state"] = "converged"
-    best["b_cylinder"] = pbr["b_cylinder"]
+    t = json.loads(truth.read_text())
+    wanted = [(np.asarray(t["pbrs"][0]["centre"][:2]), t["pbrs"][0]["b_cylinder"])]
+    if distractor:
+        d = t["distractors"][0]
+        lo, hi = np.asarray(d["bbox"]["min"]), np.asarray(d["bbox"]["max"])
+        wanted.append((np.asarray(d["centre"][:2]), {
+            "centre": [float(v) for v in d["centre"][:2]], "radius": float(np.linalg.norm(hi[:2] - lo[:2]) / 2),
+            "z_min": float(lo[2]), "z_max": float(hi[2])}))
+    ids = []
+    for centre, cyl in wanted:
+        free = [x for x in doc["targets"] if int(x["id"]) not in ids]
+        best = min(free, key=lambda x: float(np.linalg.norm(np.asarray(x["centre"][:2]) - centre)))
+        best["state"] = "converged"
+        best["b_cylinder"] = cyl
+        ids.append(int(best["id"]))
     (run / "targets.json").write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
-    return int(best["id"])
+    return ids
 
 
 #: Settings that make a reconstruction of the tiny survey take seconds, not a minute.
@@ -400,3 +425,35 @@ def sim_log(root: Path, fmt: str) -> SimLog:
         res = simulate(sc, Config(), log, fmt=fmt)
         _CACHE[key] = SimLog(res.log, fmt, res.truth)
     return _CACHE[key]
+
+
+def run_and_signal(args: Sequence[str], delay_s: float, sig: int, timeout: float = 120.0,
+                   env: dict[str, str] | None = None) -> tuple[int | None, str, str, bool]:
+    """Start ``pbrmap ARGS``, send ``sig`` to its process group after ``delay_s`` seconds.
+
+    The group, as a terminal's Ctrl-C does: worker processes get the signal
+    too. Returns (exit status or None on a hang, stdout, stderr, whether the
+    signal was sent before the command ended by itself).
+    """
+    full_env = dict(os.environ, **(env or {}))
+    full_env.setdefault("PYTHONHASHSEED", "0")
+    proc = subprocess.Popen([*PBRMAP, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=full_env, start_new_session=True)
+    sent = False
+    try:
+        proc.wait(timeout=delay_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, sig)
+        sent = True
+    try:
+        out, err = proc.communicate(timeout=timeout)
+        code: int | None = proc.returncode
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        code = None
+    if sig == signal.SIGKILL:
+        # orphaned workers of a killed parent must not outlive the test
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+    return code, out, err, sent

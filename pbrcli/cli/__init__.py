@@ -12,6 +12,7 @@ import importlib
 import pkgutil
 import signal
 import sys
+import warnings
 from typing import Any
 
 import click
@@ -87,6 +88,23 @@ def main(argv: list[str] | None = None) -> Any:
         click.echo(f"pbrmap: internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", err=True)
         sys.exit(3)
 
+
+_default_showwarning = warnings.showwarning
+
+
+def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: Any = None, line: str | None = None) -> None:
+    """A log's warnings (damage, missing messages) as one line each, as errors are; others as Python shows them."""
+    from pbrcli.io.logs_base import LogWarning
+
+    if issubclass(category, LogWarning):
+        click.echo(f"pbrmap: warning: {message}", err=True)
+    else:
+        _default_showwarning(message, category, filename, lineno, file, line)
+
+
+# Module level, so that reconstruct's spawned workers (which import this module) show them alike.
+warnings.showwarning = _show_warning
 
 # SIGTERM behaves like Ctrl-C so that temporary files are cleaned up.
 def _on_sigterm(signum: int, frame: Any) -> None:

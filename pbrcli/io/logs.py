@@ -156,8 +156,10 @@ class LogReader:
         """Stream the messages of ``topics`` (all when None) in log time order.
 
         A topic that is not in the log raises :class:`LogError`. A read that
-        ends with fewer messages than the index lists raises :class:`LogError`
-        when it yielded none (never a silent empty result) and warns otherwise.
+        fails, or ends with fewer messages than the index lists, raises
+        :class:`LogError` when it yielded none (never a silent empty result);
+        otherwise it ends there with a :class:`LogWarning` saying how much was
+        read, so that callers keep the messages before the damage.
         """
         backend = self._live()
         wanted = None if topics is None else set(topics)
@@ -167,16 +169,24 @@ class LogReader:
         types = {n: t.msgtype for n, t in self.topics.items()}
         decoder = backend.decode
         yielded = 0
+        last_ns = backend.start_ns
         errors = _library_errors()
         try:
             for t_ns, topic, raw in backend.records(wanted):
                 yielded += 1
+                last_ns = t_ns
                 yield LogMessage(topic, types.get(topic, ""), t_ns / 1e9, raw, decoder)
         except PbrmapError:
             raise
         except errors as exc:
-            raise log_error(f"read failed after {yielded} messages (truncated or corrupt?): {one_line(exc)}",
-                            self.path) from None
+            if yielded == 0:
+                raise log_error(f"read failed before any message (truncated or corrupt?): {one_line(exc)}",
+                                self.path) from None
+            # A survey cannot be flown again: keep what was read, say what is lost.
+            self._warn(f"reading stopped after {yielded} of {expected} messages, "
+                       f"{(last_ns - backend.start_ns) / 1e9:.1f} s into the log (truncated or corrupt?): "
+                       f"{one_line(exc)}; the rest is lost")
+            return
         if yielded < expected:
             if yielded == 0:
                 raise LogError(f"its index lists {expected} messages but none could be read", self.path)
@@ -236,10 +246,15 @@ def open_log(path_or_paths: str | Path | Sequence[str | Path]) -> LogReader:
             backend = _open_mcap(paths[0])
     except PbrmapError:
         raise
-    except FileNotFoundError as exc:
-        raise log_error(f"a file of the log is missing: {one_line(exc)}", paths[0]) from None
     except errors as exc:
-        raise log_error(f"cannot read ({_kind_name(kinds[0])}): {one_line(exc)}", paths[0]) from None
+        # A recorder that died leaves no index (ROS 1) or no summary (MCAP): read what is there.
+        from pbrcli.io.logs_salvage import open_salvaged
+
+        backend = open_salvaged(paths, kinds[0], one_line(exc))
+        if backend is None:
+            if isinstance(exc, FileNotFoundError):
+                raise log_error(f"a file of the log is missing: {one_line(exc)}", paths[0]) from None
+            raise log_error(f"cannot read ({_kind_name(kinds[0])}): {one_line(exc)}", paths[0]) from None
     reader = LogReader(paths, backend)
     return reader
 
