@@ -88,19 +88,25 @@ def measure(points: FloatArray, vertices: FloatArray, triangles: NDArray[np.inte
 
 
 def align_to_mesh(points: FloatArray, vertices: FloatArray, triangles: NDArray[np.integer],
-                  rng: np.random.Generator, max_distance: tuple[float, ...] = (0.3, 0.1, 0.03),
-                  n_samples: int = 50000) -> FloatArray:
+                  rng: np.random.Generator, max_distance: tuple[float, ...] = (0.3, 0.1, 0.03, 0.01),
+                  n_samples: int = 50000, region: tuple[FloatArray, float] | None = None) -> FloatArray:
     """Rigid transform (4, 4) that best fits ``points`` onto the mesh (point-to-plane ICP, coarse to fine).
 
-    Used to separate the shape error of a reconstruction from its placement
+    ``region`` = (centre xy, radius) limits the mesh to that horizontal
+    distance (plus the largest matching distance). Used to separate the shape error of a reconstruction from its placement
     error: a drift of the logged poses common to a whole pass moves the cloud
     rigidly and no refinement anchored to the log can remove it.
     """
     import open3d as o3d
 
     reg = o3d.pipelines.registration
-    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
-        sample_surface(vertices, np.asarray(triangles), n_samples, rng)))
+    tris = np.asarray(triangles)
+    if region is not None:
+        # Only the mesh near the target: a survey's terrain is far larger than one rock.
+        c, r = region
+        centroid = vertices[tris].mean(axis=1)
+        tris = tris[np.hypot(centroid[:, 0] - c[0], centroid[:, 1] - c[1]) <= r + max(max_distance)]
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sample_surface(vertices, tris, n_samples, rng)))
     target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.05, max_nn=30))
     source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
     source = source.voxel_down_sample(0.02)

@@ -13,13 +13,19 @@ logged relative pose is nearly right. So
    within what drift can explain;
 2. a pose graph holds one node per frame and one fixed anchor node (the
    world); odometry edges carry the information matrix of their
-   correspondences, and each frame has a weak prior edge to the anchor, its
-   logged pose ``T_w_c`` with information ``diag(1/s_r^2 I, 1/s_t^2 I)``
-   (``s_t`` = prior translation std, m; ``s_r`` = prior rotation std, rad);
+   correspondences, and each frame has a very weak prior edge to the anchor,
+   its logged pose ``T_w_c`` with information ``diag(1/s_r^2 I, 1/s_t^2 I)``
+   (``s_t`` = prior translation std, m; ``s_r`` = prior rotation std, rad),
+   which only fixes the gauge;
+   consecutive frames also get an edge holding their logged relative
+   rotation (the attitude estimate is gyro-based, locally much better than
+   the position: measured on the simulator, odometry's relative rotation
+   was worse than the log's, 0.21 vs 0.08 deg median);
 3. Levenberg-Marquardt (Open3D ``global_optimization``) finds the poses
-   that agree with the odometry and, among those, stay closest to the
-   logged ones: the relative geometry comes from the images and the
-   placement in the world from the log, so the cloud stays georeferenced.
+   that agree with the odometry, and :func:`anchor_to_log` moves them
+   rigidly onto the logged poses (least squares): the relative geometry
+   comes from the images and the placement in the world from the log, so
+   the cloud stays georeferenced.
 
 Each frame's correction is reported as ``|t_refined - t_logged|`` (m) and
 the angle of ``R_logged^T R_refined`` (deg).
@@ -68,6 +74,25 @@ def pose_corrections(T_before: FloatArray, T_after: FloatArray) -> tuple[FloatAr
     return dt, np.degrees(np.arccos(cos))
 
 
+def anchor_to_log(T_ref: FloatArray, T_log: FloatArray) -> FloatArray:
+    """Move the refined poses rigidly, ``G @ T_ref``, to agree best with the logged ones.
+
+    The rotation of G is the chordal L2 mean of ``R_log_i R_ref_i^T`` (the
+    projection of their sum onto SO(3)): the logged attitude carries gravity
+    (accelerometers), far better than a tilt fitted to drifting positions.
+    The translation then minimises ``sum |R p_ref_i + t - p_log_i|^2``:
+    ``t = mean(p_log - R p_ref)``.
+    """
+    M = np.einsum("nij,nkj->ik", T_log[:, :3, :3], T_ref[:, :3, :3])
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    t = np.mean(T_log[:, :3, 3] - T_ref[:, :3, 3] @ R.T, axis=0)
+    G = np.eye(4)
+    G[:3, :3], G[:3, 3] = R, t
+    return np.asarray(G @ T_ref)
+
+
 def candidate_pairs(T_w_c: FloatArray, neighbours: int, loop_distance: float,
                     loop_angle_deg: float, max_loops_per_frame: int) -> list[tuple[int, int]]:
     """Pairs (i, j), i < j, to register: j - i <= ``neighbours``, plus loop pairs.
@@ -111,16 +136,25 @@ class PoseRefiner:
         A neighbour pair's relative pose moved by more than this (m, deg) from the logged one is rejected.
     loop_tolerance, loop_tolerance_deg : float
         A loop pair must agree this well (m, deg) with the poses refined from neighbour pairs.
+    log_rotation_std_deg : float or None
+        Std (deg) of the logged relative rotation between consecutive frames:
+        the attitude of a flight controller comes from its gyros and is
+        locally far better than its position (GPS), so consecutive frames get
+        an edge holding the logged relative rotation with information
+        ``1/s^2`` on rotation and none on translation. None: no such edges.
     prior_translation_std, prior_rotation_std_deg : float
-        Std of the priors tying each frame to its logged pose (m, deg).
+        Std of the priors tying each frame to its logged pose (m, deg). They
+        only fix the graph's gauge: placement comes from :func:`anchor_to_log`.
+        Realistic values (0.3 m) bend a long chain towards the drifting log:
+        measured 3.6 cm on the simulator's pass with exact odometry edges.
     """
 
     def __init__(self, camera: CameraModel, depth_min: float, depth_max: float, max_width: int = 320,
                  neighbours: int = 2, loop_distance: float = 1.5, loop_angle_deg: float = 35.0,
                  max_loops_per_frame: int = 2, min_fitness: float = 0.3, max_correction: float = 0.5,
-                 max_correction_deg: float = 10.0, prior_translation_std: float = 0.3,
-                 prior_rotation_std_deg: float = 2.0, loop_tolerance: float = 0.05,
-                 loop_tolerance_deg: float = 2.0) -> None:
+                 max_correction_deg: float = 10.0, prior_translation_std: float = 10.0,
+                 prior_rotation_std_deg: float = 30.0, loop_tolerance: float = 0.15,
+                 loop_tolerance_deg: float = 3.0, log_rotation_std_deg: float | None = 0.1) -> None:
         self.camera = camera
         self.depth_min, self.depth_max = depth_min, depth_max
         self.factor = max(1, int(np.ceil(camera.width / max_width)))
@@ -131,6 +165,7 @@ class PoseRefiner:
         self.max_correction, self.max_correction_deg = max_correction, max_correction_deg
         self.prior_t, self.prior_r = prior_translation_std, np.radians(prior_rotation_std_deg)
         self.loop_tolerance, self.loop_tolerance_deg = loop_tolerance, loop_tolerance_deg
+        self.log_rotation_std = None if log_rotation_std_deg is None else np.radians(log_rotation_std_deg)
 
     def _small(self, color: NDArray[np.uint8], depth: NDArray[np.floating]) -> tuple[FloatArray, FloatArray]:
         f = self.factor
@@ -233,6 +268,11 @@ class PoseRefiner:
         # stage-1 poses, because the log's drift between passes that are far
         # apart in time (decimetres) is beyond odometry's basin of convergence;
         # a loop result must agree with stage 1 to within loop_tolerance.
+        if self.log_rotation_std is not None:
+            rot_info = np.diag([1 / self.log_rotation_std ** 2] * 3 + [0.0] * 3)
+            for i in range(n - 1):
+                graph.edges.append(reg.PoseGraphEdge(i + 1, i + 2, invert(T_log[i + 1]) @ T_log[i], rot_info,
+                                                     uncertain=False))
         e1, r1 = self._add_edges(graph, imgs, K, T_log, chain, self.max_correction,
                                  self.max_correction_deg, uncertain=False)
         T_mid = self._optimise(graph, n) if e1 else T_log.copy()
@@ -242,6 +282,6 @@ class PoseRefiner:
             self._optimise(graph, n)
         n_edges, n_rejected = e1 + e2, r1 + r2
         anchor = invert(np.asarray(graph.nodes[0].pose))
-        T_ref = np.array([anchor @ np.asarray(graph.nodes[i + 1].pose) for i in range(n)])
+        T_ref = anchor_to_log(np.array([anchor @ np.asarray(graph.nodes[i + 1].pose) for i in range(n)]), T_log)
         dt, dr = pose_corrections(T_log, T_ref)
         return RefinementResult(T_ref, dt, dr, n_edges, n_rejected)
