@@ -214,6 +214,9 @@ def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
                 if T_note:
                     replay.warn(T_note, t0)
                 _stream(reader, roles, replay, images, progress, to_pose, to_detections, to_image, detector)
+                # what the reader found wrong with the log itself (truncation, index mismatch...)
+                for text in dict.fromkeys(reader.warnings):
+                    replay.warn(f"log: {text}", replay.last_time if replay.last_time is not None else reader.end)
                 counts = replay.finish()
             except BaseException:
                 for r in recorders:
