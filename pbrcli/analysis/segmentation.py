@@ -45,36 +45,24 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import ConvexHull, QhullError, cKDTree
+from scipy.spatial import ConvexHull, QhullError
+
+from pbrcli.analysis.contact import clip_to_seat_hole, extrapolate_contact, flat_seat_points
+from pbrcli.analysis.ground import (
+    GroundPlane,
+    find_neck,
+    fit_ground_plane,
+    largest_component,
+    point_spacing,
+    top_component,
+    width_profile,
+)
+
+__all__ = ["GroundPlane", "Segmentation", "Segmenter", "find_neck", "fit_ground_plane", "largest_component",
+           "point_spacing", "top_component", "width_profile", "extrapolate_contact", "clip_to_seat_hole"]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
-
-
-@dataclass(frozen=True)
-class GroundPlane:
-    """The plane ``normal . p + offset = 0`` (``normal`` unit, pointing up)."""
-
-    normal: FloatArray
-    offset: float
-    n_inliers: int
-
-    def height(self, points: FloatArray) -> FloatArray:
-        """Signed height (m) of ``points`` (N, 3) above the plane, along its normal."""
-        return np.asarray(points, dtype=float) @ self.normal + self.offset
-
-    def z_at(self, xy: FloatArray) -> FloatArray:
-        """The plane's z (m) below the horizontal positions ``xy`` (N, 2) or (2,)."""
-        xy = np.asarray(xy, dtype=float)
-        n = self.normal
-        return np.asarray(-(self.offset + xy[..., 0] * n[0] + xy[..., 1] * n[1]) / n[2])
-
-    @property
-    def slope_deg(self) -> float:
-        """Slope of the ground from horizontal, degrees."""
-        return float(np.degrees(np.arccos(np.clip(self.normal[2], -1.0, 1.0))))
 
 
 @dataclass(frozen=True)
@@ -100,124 +88,6 @@ class Segmentation:
     on_pedestal: bool = False
     contact_xy: FloatArray | None = None
     seat: GroundPlane | None = None
-
-
-def point_spacing(points: FloatArray, sample: int = 3000) -> float:
-    """Median nearest-neighbour distance (m) over at most ``sample`` evenly chosen points."""
-    pts = np.asarray(points, dtype=float)
-    if len(pts) < 2:
-        return float("nan")
-    tree = cKDTree(pts)
-    idx = np.linspace(0, len(pts) - 1, min(sample, len(pts))).astype(int)
-    d, _ = tree.query(pts[idx], k=2)
-    return float(np.median(d[:, 1]))
-
-
-def fit_ground_plane(candidates: FloatArray, tolerance: float, rng: np.random.Generator,
-                     max_slope_deg: float = 30.0, iterations: int = 256) -> GroundPlane | None:
-    """RANSAC plane through ``candidates`` (N, 3), refined by least squares on its inliers.
-
-    Each trial plane goes through three random candidates; planes steeper
-    than ``max_slope_deg`` are discarded (a rock face is not ground); the
-    plane with most points within ``tolerance`` (m) wins and is refitted as
-    the SVD plane of its inliers, twice. ``None`` when no plane has at least
-    three inliers.
-    """
-    pts = np.asarray(candidates, dtype=float)
-    if len(pts) < 3:
-        return None
-    tri = pts[rng.integers(0, len(pts), size=(iterations, 3))]
-    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    norm = np.linalg.norm(normal, axis=1)
-    ok = norm > 1e-12
-    normal = normal[ok] / norm[ok, None]
-    normal *= np.sign(normal[:, 2:3] + 1e-300)
-    keep = normal[:, 2] >= np.cos(np.radians(max_slope_deg))
-    normal, base = normal[keep], tri[ok][keep, 0]
-    if len(normal) == 0:
-        return None
-    offset = -np.einsum("ij,ij->i", normal, base)
-    counts = (np.abs(pts @ normal.T + offset) <= tolerance).sum(axis=0)
-    best = int(np.argmax(counts))
-    n, d = normal[best], float(offset[best])
-    for _ in range(2):
-        inl = pts[np.abs(pts @ n + d) <= tolerance]
-        if len(inl) < 3:
-            return None
-        centre = inl.mean(axis=0)
-        _, _, vt = np.linalg.svd(inl - centre, full_matrices=False)
-        n = vt[2] * np.sign(vt[2, 2] + 1e-300)
-        d = float(-n @ centre)
-    n_in = int((np.abs(pts @ n + d) <= tolerance).sum())
-    return GroundPlane(normal=n, offset=d, n_inliers=n_in)
-
-
-def largest_component(points: FloatArray, link: float) -> BoolArray:
-    """Mask of the largest set of ``points`` joined by links shorter than ``link`` (m)."""
-    n = len(points)
-    if n == 0:
-        return np.zeros(0, dtype=bool)
-    pairs = cKDTree(points).query_pairs(link, output_type="ndarray")
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    _, labels = connected_components(graph, directed=False)
-    return np.asarray(labels == np.argmax(np.bincount(labels)))
-
-
-def top_component(points: FloatArray, heights: FloatArray, link: float, min_size: int) -> BoolArray:
-    """Mask of the connected part (links shorter than ``link``) that reaches highest.
-
-    Parts smaller than ``min_size`` points (stray points, twigs) are passed
-    over unless nothing is larger. A balanced rock is the top of its stack,
-    whether or not the reconstruction joined it to its pedestal.
-    """
-    n = len(points)
-    if n == 0:
-        return np.zeros(0, dtype=bool)
-    pairs = cKDTree(points).query_pairs(link, output_type="ndarray")
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    _, labels = connected_components(graph, directed=False)
-    sizes = np.bincount(labels)
-    top = np.full(len(sizes), -np.inf)
-    np.maximum.at(top, labels, heights)
-    top[sizes < min(min_size, sizes.max())] = -np.inf
-    return np.asarray(labels == np.argmax(top))
-
-
-def width_profile(points: FloatArray, slice_height: float, min_points: int = 6) -> tuple[FloatArray, FloatArray]:
-    """Horizontal width along z: slice centres (m) and sqrt(convex-hull area) of each slice (m).
-
-    Slices with fewer than ``min_points`` points or no area give NaN.
-    """
-    z = points[:, 2]
-    edges = np.arange(z.min(), z.max() + slice_height, slice_height)
-    which = np.clip(np.digitize(z, edges) - 1, 0, len(edges) - 2) if len(edges) > 1 else np.zeros(len(z), int)
-    centres = 0.5 * (edges[:-1] + edges[1:]) if len(edges) > 1 else np.array([z.mean()])
-    widths = np.full(len(centres), np.nan)
-    for k in range(len(centres)):  # a few dozen slices: the loop is over slices, not points
-        xy = points[which == k, :2]
-        if len(xy) >= min_points:
-            try:
-                widths[k] = np.sqrt(ConvexHull(xy).volume)  # 2-D hull "volume" is its area
-            except QhullError:
-                pass
-    return centres, widths
-
-
-def find_neck(centres: FloatArray, widths: FloatArray, neck_ratio: float,
-              margin: int = 2) -> int | None:
-    """Index of the narrowest inner slice that is below ``neck_ratio`` of the widest on both sides."""
-    best, best_ratio = None, neck_ratio
-    n = len(widths)
-    for k in range(margin, n - margin):
-        if not np.isfinite(widths[k]):
-            continue
-        below, above = widths[:k], widths[k + 1:]
-        if not (np.isfinite(below).any() and np.isfinite(above).any()):
-            continue
-        ratio = widths[k] / min(np.nanmax(below), np.nanmax(above))
-        if ratio < best_ratio:
-            best, best_ratio = k, ratio
-    return best
 
 
 class Segmenter:
@@ -355,32 +225,10 @@ class Segmenter:
             contact_xy = extrapolate_contact(pts[fit, :2], base[fit], contact_xy, base[contact_mask])
         band = ~rock_mask & (np.abs(base) <= half)
         support = pts[pedestal_mask & band, :2] if on_pedestal else None
-        contact_xy = clip_to_seat_hole(contact_xy, self._flat_seat(pts, band, contact_xy, seat),
+        contact_xy = clip_to_seat_hole(contact_xy, flat_seat_points(pts, band, contact_xy, seat.normal),
                                        support_xy=support)
         return Segmentation("ok", "", axis, spacing, ground, ground_mask, rock_mask, pedestal_mask,
                             contact_mask, contact_z, on_pedestal, contact_xy, seat)
-
-    @staticmethod
-    def _flat_seat(pts: FloatArray, candidates: BoolArray, contact_xy: FloatArray, seat: GroundPlane,
-                   k: int = 12, max_tilt_deg: float = 30.0) -> FloatArray:
-        """xy of the seat points near the contact whose surface is parallel to the seat.
-
-        A point of the rock's own flank can lie within the seat band (a flank
-        leaning in reaches below the band's top inside the contact line); its
-        local normal (smallest principal axis of its ``k`` nearest points) is
-        tilted, the seat's is not.
-        """
-        c = contact_xy.mean(axis=0)
-        reach = float(np.linalg.norm(contact_xy - c, axis=1).max()) + 0.05
-        idx = np.flatnonzero(candidates & (np.linalg.norm(pts[:, :2] - c, axis=1) <= reach))
-        if len(idx) == 0:
-            return np.zeros((0, 2))
-        _, nb = cKDTree(pts).query(pts[idx], k=min(k, len(pts)))
-        local = pts[nb] - pts[nb].mean(axis=1, keepdims=True)
-        _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", local, local))
-        normal = vecs[:, :, 0]
-        flat = np.abs(normal @ seat.normal) >= np.cos(np.radians(max_tilt_deg))
-        return np.asarray(pts[idx[flat], :2])
 
     def _pedestal_below(self, pts: FloatArray, above: BoolArray, body: NDArray[np.intp], slice_h: float,
                         rng: np.random.Generator) -> tuple[GroundPlane, NDArray[np.intp]] | None:
@@ -415,78 +263,6 @@ class Segmenter:
             if abs(float(top.z_at(centre)) - neck_z) <= 2.0 * slice_h:
                 return top
         return GroundPlane(np.array([0.0, 0.0, 1.0]), -neck_z, 0)
-
-
-def extrapolate_contact(flank_xy: FloatArray, flank_h: FloatArray, contact_xy: FloatArray,
-                        contact_h: FloatArray, sectors: int = 24, max_slope: float = 2.0) -> FloatArray:
-    """Contact points moved along the rock's flank down to the contact plane (h = 0).
-
-    The band of contact points lies a little above the plane, and a flank
-    that leans out (or in) puts them farther out (or in) than the true
-    contact line. Around the centroid ``c`` of the contact points, in each of
-    ``sectors`` equal angular sectors, the radial distance of the flank
-    points is fitted by least squares as ``r(h) = r0 + k h`` (``k`` clipped to
-    ``+-max_slope``; 0 where a sector has fewer than 8 points or no spread in
-    ``h``); each contact point at ``(xy, h)`` then moves radially by
-    ``-k h``. Heights in metres above the contact plane.
-    """
-    c = contact_xy.mean(axis=0)
-    d = flank_xy - c
-    r = np.linalg.norm(d, axis=1)
-    s = (np.floor((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int)) % sectors
-    n = np.bincount(s, minlength=sectors).astype(float)
-    sh, sr = np.bincount(s, flank_h, sectors), np.bincount(s, r, sectors)
-    shh, shr = np.bincount(s, flank_h * flank_h, sectors), np.bincount(s, flank_h * r, sectors)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        var = shh / n - (sh / n) ** 2
-        k = (shr / n - (sh / n) * (sr / n)) / var
-    k = np.where((n >= 8) & (var > 1e-8), np.clip(np.nan_to_num(k), -max_slope, max_slope), 0.0)
-    dc = contact_xy - c
-    rc = np.linalg.norm(dc, axis=1)
-    sc = (np.floor((np.arctan2(dc[:, 1], dc[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int)) % sectors
-    unit = dc / np.maximum(rc, 1e-12)[:, None]
-    return np.asarray(contact_xy - (k[sc] * contact_h)[:, None] * unit)
-
-
-def clip_to_seat_hole(contact_xy: FloatArray, seat_xy: FloatArray, sectors: int = 48,
-                      min_seat: int = 3, support_xy: FloatArray | None = None) -> FloatArray:
-    """Pull contact points in to where the seat (ground or pedestal top) is seen.
-
-    The rock cannot rest where the surface it stands on is visible. Around the
-    centroid ``c`` of the contact points, in each of ``sectors`` angular
-    sectors holding at least ``min_seat`` seat points, the hole's radius is the
-    distance of the nearest seat point; contact points farther out in that
-    sector move radially in to it. A shallow flank, whose band of points
-    within the tolerance reaches far beyond the true contact, is cut back to
-    the edge of the seen seat; elsewhere nothing changes. On a pedestal,
-    ``support_xy`` are the pedestal's points in the seat band: the rock cannot
-    rest beyond the pedestal's top either, so in sectors with at least
-    ``min_seat`` of them contact points are also pulled in to their farthest.
-    """
-    if len(seat_xy) == 0 and (support_xy is None or len(support_xy) == 0):
-        return contact_xy
-    c = contact_xy.mean(axis=0)
-    reach = float(np.linalg.norm(contact_xy - c, axis=1).max()) + 0.05
-    d = seat_xy - c
-    r = np.linalg.norm(d, axis=1)
-    keep = r <= reach
-    d, r = d[keep], r[keep]
-    s = (np.floor((np.arctan2(d[:, 1], d[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int)) % sectors
-    hole = np.full(sectors, np.inf)
-    np.minimum.at(hole, s, r)
-    hole[np.bincount(s, minlength=sectors) < min_seat] = np.inf
-    if support_xy is not None and len(support_xy):
-        ds = support_xy - c
-        ss = (np.floor((np.arctan2(ds[:, 1], ds[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int)) % sectors
-        rim = np.zeros(sectors)
-        np.maximum.at(rim, ss, np.linalg.norm(ds, axis=1))
-        rim[np.bincount(ss, minlength=sectors) < min_seat] = np.inf
-        hole = np.minimum(hole, rim)
-    dc = contact_xy - c
-    rc = np.linalg.norm(dc, axis=1)
-    sc = (np.floor((np.arctan2(dc[:, 1], dc[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int)) % sectors
-    scale = np.minimum(1.0, hole[sc] / np.maximum(rc, 1e-12))
-    return np.asarray(c + dc * scale[:, None])
 
 
 def _collinear(xy: FloatArray) -> bool:
