@@ -142,3 +142,17 @@ def test_failed_reconstruction_gives_its_reason(tmp_path: Path) -> None:
     (x,) = rows(run)
     assert x["status"] == "not reconstructed" and x["reason"] == "too few usable frames: 2 < 5"
     assert x["alpha_deg"] == ""
+
+
+def test_run_with_no_pbr_and_missing_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run = make_run(tmp_path / "run", ())
+    summary = build_report(run)
+    assert summary.n_pbrs == 0 and summary.n_targets == 2
+    html = (run / "report" / "index.html").read_text(encoding="utf-8")
+    assert "no PBR to report" in html
+    assert rows(run) == []
+    with pytest.raises(SystemExit) as exc:
+        main(["report", str(tmp_path / "nowhere"), "-q"])
+    assert exc.value.code == 1
+    err = capsys.readouterr().err
+    assert "nowhere" in err and len(err.strip().splitlines()) == 1
