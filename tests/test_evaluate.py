@@ -51,9 +51,10 @@ def test_known_answers(tmp_path: Path) -> None:
     truth = load_truth(write_truth(tmp_path))
     r = evaluate(TARGETS, truth)
     g, c, cd, m = (r["stages"][k] for k in ("generation", "converging", "converged", "mapped"))
-    assert (g["precision"], g["recall"]) == (pytest.approx(0.5), pytest.approx(2 / 3))
-    assert sorted(g["false_positive_ids"]) == [3, 4] and g["missed_pbrs"] == [3]
-    assert (c["targets"], c["false_positive_ids"]) == (3, [3])
+    assert (g["precision"], g["recall"]) == (pytest.approx(0.75), pytest.approx(2 / 3))
+    assert g["precision_one_to_one"] == pytest.approx(0.5) and g["duplicate_ids"] == [3]
+    assert g["false_positive_ids"] == [4] and g["missed_pbrs"] == [3]
+    assert (c["targets"], c["false_positive_ids"], c["duplicate_ids"]) == (3, [], [3])
     assert (cd["precision"], cd["recall"]) == (1.0, pytest.approx(2 / 3))
     assert (m["precision"], m["recall"]) == (1.0, pytest.approx(1 / 3))
     p1, p2, p3 = r["pbrs"]
@@ -90,7 +91,7 @@ def test_cli_writes_table_and_refuses_another_logs_truth(tmp_path: Path) -> None
     run = write_run(tmp_path / "RUN", TARGETS)
     out = run_cli(str(run), "--truth", str(write_truth(tmp_path)))
     assert out.returncode == 0, out.stderr
-    assert "| mapped | 100.0 % | 33.3 % | 100.0 % | 100.0 % |" in out.stdout
+    assert "| mapped | 100.0 % | 33.3 % | 100.0 % | 1 | 100.0 % | 100.0 % |" in out.stdout
     data = json.loads((run / "evaluation" / "evaluation.json").read_text())
     assert data["stages"]["generation"]["targets"] == 4
     other = tmp_path / "other"

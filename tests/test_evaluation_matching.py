@@ -25,11 +25,13 @@ def test_false_positive_missed_pbr_and_duplicate() -> None:
     ]
     s = by_stage(score_stages(targets, TRUTH))
     g = s["generation"]
-    assert (g.targets, g.true_positives, g.false_positives, g.missed) == (4, 2, 2, 1)
-    assert g.precision == pytest.approx(0.5) and g.recall == pytest.approx(2 / 3)
-    assert set(g.false_positive_ids) == {3, 4} and g.missed_pbrs == (2,)
+    # The duplicate lies on a rock: correct for the paper's precision, not one-to-one.
+    assert (g.targets, g.true_positives, g.false_positives, g.missed) == (4, 3, 1, 1)
+    assert g.precision == pytest.approx(0.75) and g.precision_one_to_one == pytest.approx(0.5)
+    assert g.recall == pytest.approx(2 / 3)
+    assert g.false_positive_ids == (4,) and g.duplicates == (3,) and g.missed_pbrs == (2,)
     c = s["converging"]
-    assert (c.targets, c.true_positives) == (3, 2) and c.false_positive_ids == (3,)
+    assert (c.targets, c.true_positives, c.duplicates) == (3, 3, (3,))
     assert s["converged"].precision == 1.0 and s["converged"].recall == pytest.approx(2 / 3)
     m = s["mapped"]
     assert m.matches == ((1, 0),) and m.recall == pytest.approx(1 / 3)

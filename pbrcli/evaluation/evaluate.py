@@ -133,14 +133,18 @@ def evaluate(targets: Sequence[Mapping[str, Any]], truth: Truth, max_distance: f
     stages = score_stages(records, truth.centres, max_distance)
     pbrs = score_pbrs(targets, truth, stages)
     result: dict[str, Any] = {
-        "matching": {"rule": "one-to-one (Hungarian) on horizontal distance between target centre and "
-                             "the true rock's centre of mass", "max_distance_m": max_distance},
+        "matching": {"rule": "a target lies on a true PBR when its centre is within max_distance_m "
+                             "(horizontal) of the rock's centre of mass; precision counts targets lying on "
+                             "a PBR (the paper's Table I), precision_one_to_one pairs targets and PBRs by "
+                             "the Hungarian algorithm so that duplicates count as false positives",
+                     "max_distance_m": max_distance},
         "true_pbrs": len(truth.pbrs),
         "targets": len(records),
         "reason": None if records else "the RUN has no targets",
         "stages": {s.stage: {
             "targets": s.targets, "true_positives": s.true_positives, "false_positives": s.false_positives,
             "missed": s.missed, "precision": s.precision, "recall": s.recall,
+            "precision_one_to_one": s.precision_one_to_one, "duplicate_ids": list(s.duplicates),
             "false_positive_ids": list(s.false_positive_ids),
             "missed_pbrs": [truth.pbrs[j].id for j in s.missed_pbrs]} for s in stages},
         "pbrs": [p.__dict__ for p in pbrs],
@@ -157,16 +161,18 @@ def _pct(x: float | None) -> str:
 
 def table_markdown(result: Mapping[str, Any]) -> str:
     """Table I, pbrmap beside the paper, as Markdown."""
-    lines = ["| stage | pbrmap precision | pbrmap recall | paper precision | paper recall |",
-             "| --- | --- | --- | --- | --- |"]
+    lines = ["| stage | pbrmap precision | pbrmap recall | one-to-one precision | targets | paper precision "
+             "| paper recall |", "| --- | --- | --- | --- | --- | --- | --- |"]
     det = result.get("detection", {})
     if det.get("available"):
         lines.append(f"| detection (worst) | {_pct(det.get('worst_precision'))} | {_pct(det.get('worst_recall'))} "
-                     f"| {_pct(PAPER_TABLE['detection (worst)'][0])} | {_pct(PAPER_TABLE['detection (worst)'][1])} |")
+                     f"| | {det.get('frames', '')} frames | {_pct(PAPER_TABLE['detection (worst)'][0])} "
+                     f"| {_pct(PAPER_TABLE['detection (worst)'][1])} |")
     for stage in STAGES:
         s = result["stages"][stage]
         paper = PAPER_TABLE[stage]
-        lines.append(f"| {stage} | {_pct(s['precision'])} | {_pct(s['recall'])} | {_pct(paper[0])} | {_pct(paper[1])} |")
+        lines.append(f"| {stage} | {_pct(s['precision'])} | {_pct(s['recall'])} | {_pct(s['precision_one_to_one'])} "
+                     f"| {s['targets']} | {_pct(paper[0])} | {_pct(paper[1])} |")
     lines.append("")
     lines.append("| PBR | target | best stage | centre error | inside b-cylinder |")
     lines.append("| --- | --- | --- | --- | --- |")

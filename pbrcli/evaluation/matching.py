@@ -1,21 +1,22 @@
 """Matching targets to true PBRs, and precision / recall per stage.
 
-A target is matched to a true PBR when the horizontal distance between the
-target's centre and the PBR's centre is at most ``max_distance`` (default
-1.5 m: rocks in a field are metres apart and the particle cloud's centre sits
-within a few decimetres of the rock once converging); the matching is
-one-to-one, solved with the Hungarian algorithm on distance, so a second
-target on the same rock (a duplicate) is a false positive.
+A target *lies on* a true PBR when the horizontal distance between the
+target's centre and the PBR's centre of mass is at most ``max_distance``
+(default 1.5 m: rocks in a field are metres apart, and a converging cloud's
+centre sits within a few decimetres of its rock). For a stage S
+(generation, converging, converged, mapped) the targets that *reached* S
+(their state history holds S or a later state) are scored on their own, as
+the paper's Table I does:
 
-For a stage S (generation, converging, converged, mapped) the targets that
-*reached* S (their state history contains S or a later state) are matched on
-their own:
+    precision(S) = targets of S lying on some true PBR / targets of S
+    recall(S)    = true PBRs with a target of S on them / true PBRs
 
-    precision(S) = matched / targets that reached S
-    recall(S)    = true PBRs matched / true PBRs
-
-as the paper reports its Table I. With no target at a stage, precision is
-undefined and reported as None with the reason.
+The paper's figures (e.g. generation 84.6 % = 11/13 for seven rocks) count a
+second target on the same rock as correct, so this is the headline
+precision. The stricter one-to-one precision is reported beside it: targets
+are paired with PBRs by the Hungarian algorithm on distance, and a second
+target on the same rock (a duplicate) counts as a false positive. With no
+target at a stage, precision is undefined (None).
 """
 
 from __future__ import annotations
@@ -61,7 +62,9 @@ class StageScore:
     missed: int
     precision: float | None
     recall: float | None
-    matches: tuple[tuple[int, int], ...]  # (target id, PBR index)
+    precision_one_to_one: float | None
+    duplicates: tuple[int, ...]  # target ids lying on a PBR that another target of the stage took
+    matches: tuple[tuple[int, int], ...]  # (target id, PBR index), one-to-one
     false_positive_ids: tuple[int, ...]
     missed_pbrs: tuple[int, ...]
 
@@ -84,21 +87,25 @@ def score_stages(targets: Sequence[TargetRecord], truth_centres: FloatArray,
     for stage in STAGES:
         reached = [t for t in targets if t.reached(stage)]
         centres = np.array([t.centre for t in reached], dtype=float).reshape(-1, 3)
+        near = (np.linalg.norm(centres[:, None, :2] - truth[None, :, :2], axis=2) <= max_distance
+                if len(reached) and len(truth) else np.zeros((len(reached), len(truth)), dtype=bool))
+        on_pbr = near.any(axis=1)
         pairs = match(centres, truth, max_distance)
         matched_t = {i for i, _ in pairs}
-        matched_p = {j for _, j in pairs}
-        tp = len(pairs)
+        found = near.any(axis=0)
         out.append(StageScore(
             stage=stage,
             targets=len(reached),
-            true_positives=tp,
-            false_positives=len(reached) - tp,
-            missed=len(truth) - len(matched_p),
-            precision=(tp / len(reached)) if reached else None,
-            recall=(len(matched_p) / len(truth)) if len(truth) else None,
+            true_positives=int(on_pbr.sum()),
+            false_positives=int((~on_pbr).sum()),
+            missed=int((~found).sum()),
+            precision=float(on_pbr.mean()) if reached else None,
+            recall=float(found.mean()) if len(truth) else None,
+            precision_one_to_one=(len(pairs) / len(reached)) if reached else None,
+            duplicates=tuple(t.id for k, t in enumerate(reached) if on_pbr[k] and k not in matched_t),
             matches=tuple((reached[i].id, j) for i, j in pairs),
-            false_positive_ids=tuple(t.id for k, t in enumerate(reached) if k not in matched_t),
-            missed_pbrs=tuple(j for j in range(len(truth)) if j not in matched_p),
+            false_positive_ids=tuple(t.id for k, t in enumerate(reached) if not on_pbr[k]),
+            missed_pbrs=tuple(int(j) for j in np.flatnonzero(~found)),
         ))
     return out
 
