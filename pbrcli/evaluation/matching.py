@@ -89,11 +89,11 @@ def score_stages(targets: Sequence[TargetRecord], truth_centres: FloatArray,
         centres = np.array([t.centre for t in reached], dtype=float).reshape(-1, 3)
         near: NDArray[np.bool_] = np.zeros((len(reached), len(truth)), dtype=bool)
         if len(reached) and len(truth):
-            near = np.linalg.norm(centres[:, None, :2] - truth[None, :, :2], axis=2) <= max_distance
-        on_pbr: NDArray[np.bool_] = near.any(axis=1)
+            near = np.asarray(np.linalg.norm(centres[:, None, :2] - truth[None, :, :2], axis=2) <= max_distance)
+        on_pbr: NDArray[np.bool_] = np.asarray(near.any(axis=1))
         pairs = match(centres, truth, max_distance)
         matched_t = {i for i, _ in pairs}
-        found: NDArray[np.bool_] = near.any(axis=0)
+        found: NDArray[np.bool_] = np.asarray(near.any(axis=0))
         out.append(StageScore(
             stage=stage,
             targets=len(reached),
