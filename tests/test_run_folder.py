@@ -93,3 +93,13 @@ def test_rewriting_a_run_removes_stale_targets_and_refuses_other_folders(tmp_pat
     with pytest.raises(OutputError, match="not a RUN folder"):
         RunWriter(other)
     assert (other / "a.jpg").exists()
+
+
+def test_an_interrupted_run_is_replaced_and_its_temporaries_removed(tmp_path: Path) -> None:
+    run = tmp_path / "RUN"
+    write_small_run(run)
+    (run / "run.json").unlink()  # as a replay killed before its end leaves it
+    (run / ".events.jsonl.abc.tmp-pbrmap").write_text("half")
+    write_small_run(run)
+    assert load_run(run).target(1)["state"] == "converging"
+    assert not [p.name for p in run.iterdir() if p.name.endswith(".tmp-pbrmap")]

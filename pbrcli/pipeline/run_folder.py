@@ -138,24 +138,47 @@ class PoseLog:
         self._path.unlink(missing_ok=True)
 
 
+#: What a RUN folder holds (docs/run-folder.md): a folder of only these, and of
+#: pbrmap's temporary files, is a RUN (maybe an interrupted one) that a new replay may replace.
+RUN_ENTRIES = frozenset({"run.json", "config.toml", "targets.json", "events.jsonl", "poses.npy",
+                         "recording.rrd", "points", "plans", "reconstructions", "report", "evaluation"})
+#: Entries a new replay removes: everything that belongs to the earlier run's targets.
+_STALE = ("points", "plans", "reconstructions", "report", "evaluation")
+
+
+def _is_temporary(name: str) -> bool:
+    return name.startswith(".") and name.endswith(".tmp-pbrmap")
+
+
 def prepare_run_folder(folder: str | Path) -> Path:
     """Make ``folder`` ready for a new replay and return it.
 
-    It may not exist, be empty, or hold an earlier RUN (it has ``run.json``):
-    then the earlier run's ``points/``, ``plans/``, ``reconstructions/`` and
-    ``report/`` are removed, since a new replay renumbers the targets and no
-    stale result may survive. Any other non-empty folder is refused.
+    It may not exist, be empty, or be an earlier RUN, complete or interrupted
+    (it holds only :data:`RUN_ENTRIES` and pbrmap's temporary files): then the
+    earlier run's ``run.json``, leftover temporary files, ``points/``,
+    ``plans/``, ``reconstructions/``, ``report/`` and ``evaluation/`` are
+    removed, since a new replay renumbers the targets and no stale result may
+    survive. Any other non-empty folder is refused (nothing is deleted).
     """
     path = Path(folder)
     if path.exists() and not path.is_dir():
         raise OutputError("exists and is not a folder", path)
-    if path.is_dir() and any(path.iterdir()):
-        if not (path / "run.json").is_file():
-            raise OutputError("folder is not empty and is not a RUN folder (no run.json); choose another -o", path)
-        for sub in ("points", "plans", "reconstructions", "report"):
-            with contextlib.suppress(FileNotFoundError):
-                shutil.rmtree(path / sub)
-        (path / "run.json").unlink()  # an interrupted replay must not look complete
+    if path.is_dir():
+        names = [p.name for p in path.iterdir()]
+        foreign = sorted(n for n in names if n not in RUN_ENTRIES and not _is_temporary(n))
+        if foreign:
+            raise OutputError(f"folder is not empty and is not a RUN folder (it holds {foreign[0]!r}); "
+                              "choose another -o", path)
+        try:
+            (path / "run.json").unlink(missing_ok=True)  # first: an interrupted replay must not look complete
+            for name in names:
+                if _is_temporary(name):
+                    (path / name).unlink(missing_ok=True)
+            for sub in _STALE:
+                if (path / sub).is_dir():
+                    shutil.rmtree(path / sub)
+        except OSError as exc:
+            raise OutputError(f"cannot replace the earlier RUN ({exc.strerror})", path) from exc
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
