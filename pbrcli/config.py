@@ -172,6 +172,13 @@ class AnalysisConfig:
     contact_tolerance: float = _p(0.03, "points this close to both rock and ground form the basal contact", 0.0, 10.0, "m", lo_open=True)
     density: float = _p(2700.0, "rock density for the mass (granite)", 0.0, 100000.0, "kg/m^3", lo_open=True)
     ground_radius: float = _p(1.0, "ground is fitted in a ring this wide around the base", 0.0, 100.0, "m", lo_open=True)
+    surface: str = _p("poisson", "watertight surface of each rock (Poisson falls back to the convex hull when it fails)",
+                      choices=("poisson", "convex_hull"))
+    neck_ratio: float = _p(0.75, "a horizontal section narrower than this share of the widest one above it is the "
+                           "neck between a balanced rock and its pedestal", 0.0, 1.0, lo_open=True)
+    min_points: int = _p(200, "a cloud with fewer points is too sparse for an analysis", 10, 10000000)
+    max_base_gap: float = _p(0.10, "a rock whose lowest seen point is more than this above what it rests on has no "
+                             "observed base: no alpha is made up for it", 0.0, 10.0, "m", lo_open=True)
 
 
 @dataclass(frozen=True)

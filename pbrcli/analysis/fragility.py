@@ -135,17 +135,18 @@ class FragilityAnalyzer:
 
     def __init__(self, contact_tolerance: float = 0.03, density: float = 2700.0,
                  ground_radius: float = 1.0, surface: str = "poisson", neck_ratio: float = 0.75,
-                 min_points: int = 200, n_directions: int = 72) -> None:
+                 min_points: int = 200, n_directions: int = 72, max_base_gap: float = 0.10) -> None:
         self.tol = contact_tolerance
         self.density = density
         self.ground_radius = ground_radius
         self.neck_ratio = neck_ratio
         self.min_points = min_points
         self.n_directions = n_directions
+        self.max_base_gap = max_base_gap
         self.builder = SolidBuilder(surface)
 
     def _segmenter(self, tol: float) -> Segmenter:
-        return Segmenter(tol, self.ground_radius, self.neck_ratio, self.min_points)
+        return Segmenter(tol, self.ground_radius, self.neck_ratio, self.min_points, self.max_base_gap)
 
     def _alpha_at(self, pts: FloatArray, tol: float, com: FloatArray, rng: np.random.Generator,
                   axis_xy: FloatArray | None) -> float | None:

@@ -13,10 +13,10 @@ from pbrcli.config import load_config
 @click.command("report")
 @click.argument("run", type=click.Path(path_type=Path))
 @config_options
-@click.option("--surface", type=click.Choice(["poisson", "convex_hull"]), default="poisson", show_default=True,
-              help="Watertight surface of each rock (Poisson falls back to the convex hull when it fails).")
+@click.option("--surface", type=click.Choice(["poisson", "convex_hull"]), default=None,
+              help="Watertight surface of each rock (default: the configuration's analysis.surface, poisson).")
 @quiet_option
-def command(run: Path, config_path: Path | None, overrides: tuple[str, ...], surface: str, quiet: bool) -> None:
+def command(run: Path, config_path: Path | None, overrides: tuple[str, ...], surface: str | None, quiet: bool) -> None:
     """Analyse every PBR of RUN and write RUN/report/ (index.html, pbrs.csv, pbrs.geojson).
 
     The configuration is the RUN's own config.toml unless --config is given;

@@ -85,14 +85,16 @@ def _to_wgs84(xyz: FloatArray, origin: Any) -> FloatArray:
     return np.asarray(enu_to_geodetic(np.asarray(xyz, dtype=float), origin))
 
 
-def analyse_target(target: TargetInput, cfg: Config, surface: str = "poisson") -> tuple[FragilityResult | None, str, str]:
+def analyse_target(target: TargetInput, cfg: Config,
+                   surface: str | None = None) -> tuple[FragilityResult | None, str, str]:
     """Fragility of one reconstructed target: (result, status, reason); (None, ..) when not reconstructed."""
     rec = target.reconstruction
     if rec.status != "reconstructed":
         return None, "not reconstructed", rec.reason
     points = load_cloud(rec, ANALYSIS_VOXEL)
     a = cfg.analysis
-    analyser = FragilityAnalyzer(a.contact_tolerance, a.density, a.ground_radius, surface=surface)
+    analyser = FragilityAnalyzer(a.contact_tolerance, a.density, a.ground_radius, surface=surface or a.surface,
+                                 neck_ratio=a.neck_ratio, min_points=a.min_points, max_base_gap=a.max_base_gap)
     result = analyser.step(points, np.random.default_rng([cfg.seed, target.id]), target.axis_xy)
     return result, "analysed" if result.ok else result.status.replace("_", " "), result.reason
 
@@ -147,7 +149,7 @@ def _environment() -> Environment:
     return env
 
 
-def build_report(run_path: str | Path, cfg: Config | None = None, surface: str = "poisson",
+def build_report(run_path: str | Path, cfg: Config | None = None, surface: str | None = None,
                  progress: Callable[[int, int], None] | None = None) -> ReportSummary:
     """Analyse every PBR of the RUN at ``run_path`` and write ``RUN/report/``.
 
@@ -188,7 +190,7 @@ def build_report(run_path: str | Path, cfg: Config | None = None, surface: str =
         trace = _to_wgs84(xyz, origin)[:, [1, 0, 2]] if origin is not None else xyz
     write_json(out / "pbrs.geojson", exports.geojson(rows, origin is not None, trace))
     write_json(out / "fragility.json", _fragility_json(entries, cfg))
-    html = _render(run, entries, cfg, origin, t_end, surface)
+    html = _render(run, entries, cfg, origin, t_end, surface or cfg.analysis.surface)
     write_text(out / "index.html", html)
     statuses: dict[str, int] = {}
     for e in entries:
