@@ -457,3 +457,26 @@ def run_and_signal(args: Sequence[str], delay_s: float, sig: int, timeout: float
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)
     return code, out, err, sent
+
+
+@contextlib.contextmanager
+def tmpfs(folder: Path, size: str) -> Any:
+    """Mount a tmpfs of ``size`` (e.g. "200k") on ``folder`` for the block; skip the test when not permitted."""
+    import pytest
+
+    folder.mkdir(parents=True, exist_ok=True)
+    if os.geteuid() != 0:
+        pytest.skip("mounting a small tmpfs needs root (run the disk tests as root, e.g. in the CI container)")
+    res = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(folder)],
+                         capture_output=True, text=True)
+    if res.returncode != 0:
+        pytest.skip(f"mount -t tmpfs is not permitted here: {res.stderr.strip()}")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", "-l", str(folder)], capture_output=True)
+
+
+def remount(folder: Path, options: str) -> None:
+    """``mount -o remount,OPTIONS`` a tmpfs mounted by :func:`tmpfs` (e.g. "ro", "size=2m")."""
+    subprocess.run(["mount", "-o", f"remount,{options}", str(folder)], check=True, capture_output=True)
