@@ -185,13 +185,19 @@ def test_replay_with_an_onnx_detector_on_the_logged_images(tmp_path: Path,
     log = rs.write_log(tmp_path / "img.bag", rs.Flight(duration=15.0), "ros1", images_every=1, compressed=True,
                        detections=False)
     run = tmp_path / "RUN"
-    assert cli("replay", str(log), "-o", str(run), "-q", "--no-recording", "--detector", str(model),
+    assert cli("replay", str(log), "-o", str(run), "-q", "--images", "--detector", str(model),
                "--detector-input", "64") == 0
     r = load_run(run)
     s = r.info["summary"]
     assert s["detection_messages"] == 150 and s["frames_used"] == 150 and s["boxes_used"] == 150
     assert r.info["detector"] == str(model)
     assert r.targets and r.targets[0]["observations"][0]["box"] == pytest.approx([280.0, 200.0, 360.0, 280.0])
+    import rerun as rr
+
+    rows: dict[str, int] = {}
+    for chunk in rr.chunk.RrdReader(run / "recording.rrd").stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    assert rows["/world/camera/image"] == 150  # --images: every image is in the recording
     junk = tmp_path / "junk.onnx"
     junk.write_bytes(b"not a model")
     capsys.readouterr()
