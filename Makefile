@@ -40,8 +40,14 @@ $(STAMP): pyproject.toml
 
 venv: sysdeps $(STAMP)
 
+# The main job on the shipped sample log: what is in it, replay, reconstruction, the report.
 demo: venv
 	$(BIN)/pbrmap inspect sample_data/granite_dells.bag
+	$(BIN)/pbrmap replay sample_data/granite_dells.bag -o $(DEMO_RUN) --quiet
+	$(BIN)/pbrmap reconstruct $(DEMO_RUN) --quiet
+	$(BIN)/pbrmap report $(DEMO_RUN) --quiet
+	$(BIN)/pbrmap evaluate $(DEMO_RUN) --truth sample_data/granite_dells.truth.json
+	@echo "report: $(CURDIR)/$(DEMO_RUN)/report/index.html"
 
 lint: venv
 	$(BIN)/ruff check pbrcli tests
