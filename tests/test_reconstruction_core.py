@@ -153,3 +153,18 @@ def test_voxel_downsample_centroid_and_colour() -> None:
 
 def test_outlier_mask_small_cloud_keeps_all() -> None:
     assert outlier_mask(np.zeros((5, 3)), 20, 2.0).all()
+
+
+def test_tsdf_region_integrates_only_the_target(scene_frames: tuple) -> None:
+    _, cam, poses, frames = scene_frames
+    region = BCylinder((0.0, 0.0), -0.2, 1.2, 1.0)
+    full, cut = TsdfIntegrator(cam, 0.02, 4.0, 0.3, 4.0), TsdfIntegrator(cam, 0.02, 4.0, 0.3, 4.0, region=region)
+    for (c, d), T in zip(frames, poses, strict=True):
+        full.step(c, d, T)
+        cut.step(c, d, T)
+    a, b = full.extract(), cut.extract()
+    assert len(b) < 0.8 * len(a)
+    assert region.enlarged(0.08 + 0.02).contains(b.points).all()
+    inner = BCylinder((0.0, 0.0), 0.0, 1.0, 0.8)
+    n_a, n_b = inner.contains(a.points).sum(), inner.contains(b.points).sum()
+    assert abs(int(n_a) - int(n_b)) < 0.02 * n_a  # the target itself is untouched

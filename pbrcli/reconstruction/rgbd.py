@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.se3 import invert
 from pbrcli.io.clouds import Cloud
+from pbrcli.reconstruction.clean import BCylinder
 
 FloatArray = NDArray[np.float64]
 
@@ -73,11 +74,17 @@ class TsdfIntegrator:
         Voxels per block edge (16: blocks of 16^3 voxels).
     block_count : int
         Initial capacity of the block hash map (it grows when needed).
+    region : BCylinder, optional
+        Only depth pixels whose surface point lies in this cylinder (enlarged
+        by the truncation distance) are integrated: the target's
+        surroundings are not reconstructed at 1 cm only to be cropped away
+        (measured on the simulator's pass: 1.25 s a frame without, see
+        docs/reconstruction.md).
     """
 
     def __init__(self, camera: CameraModel, voxel_size: float, sdf_trunc_voxels: float,
                  depth_min: float, depth_max: float, block_resolution: int = 16,
-                 block_count: int = 20000) -> None:
+                 block_count: int = 20000, region: BCylinder | None = None) -> None:
         import open3d as o3d
         import open3d.core as o3c
 
@@ -91,6 +98,11 @@ class TsdfIntegrator:
             ("tsdf", "weight", "color"), (o3c.float32, o3c.float32, o3c.float32),
             [o3c.SizeVector([1]), o3c.SizeVector([1]), o3c.SizeVector([3])], self.voxel_size, block_resolution, block_count, o3c.Device("CPU:0"))
         self.frames = 0
+        self.region = None if region is None else region.enlarged(self.trunc * self.voxel_size)
+        self._rays: FloatArray | None = None
+        if region is not None:
+            u, v = np.meshgrid(np.arange(camera.width), np.arange(camera.height))
+            self._rays = camera.rays(np.stack([u.ravel(), v.ravel()], axis=1).astype(float))
 
     def step(self, color: NDArray[np.uint8], depth: NDArray[np.floating], T_w_c: FloatArray) -> int:
         """Integrate one frame: colour (H, W, 3) uint8 RGB, depth (H, W) metres, camera-to-world pose.
@@ -99,6 +111,11 @@ class TsdfIntegrator:
         """
         o3d = self._o3d
         d = clean_depth(depth, self.depth_min, self.depth_max)
+        if self.region is not None and self._rays is not None and d.shape == (self.camera.height, self.camera.width):
+            T = np.asarray(T_w_c, dtype=np.float64)
+            # World point of each pixel: R (ray * depth) + t, with rays of unit z.
+            pw = (self._rays * d.reshape(-1, 1)) @ T[:3, :3].T + T[:3, 3]
+            d = np.where(self.region.contains(pw).reshape(d.shape), d, np.float32(0.0))
         valid = int(np.count_nonzero(d))
         if valid == 0:
             return 0

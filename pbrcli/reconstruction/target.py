@@ -190,7 +190,7 @@ def load_frames(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bo
 
 
 def fuse_rgbd(frames: Frames, camera: CameraModel, cfg: Config, progress: Progress,
-              report: dict[str, Any]) -> Cloud:
+              report: dict[str, Any], cylinder: BCylinder | None = None) -> Cloud:
     """Refine the poses (when configured) and fuse the frames into a TSDF; the extracted surface."""
     rc = cfg.reconstruction
     T = frames.T_w_c
@@ -208,7 +208,8 @@ def fuse_rgbd(frames: Frames, camera: CameraModel, cfg: Config, progress: Progre
     else:
         report["pose_corrections"] = None
     t1 = time.perf_counter()
-    tsdf = TsdfIntegrator(camera, rc.voxel_size, rc.sdf_trunc_voxels, rc.depth_min, rc.depth_max)
+    region = None if cylinder is None else cylinder.enlarged(rc.crop_margin)
+    tsdf = TsdfIntegrator(camera, rc.voxel_size, rc.sdf_trunc_voxels, rc.depth_min, rc.depth_max, region=region)
     n = len(frames.colors)
     for k in range(n):
         tsdf.step(frames.colors[k], frames.depths[k], T[k])
@@ -286,7 +287,7 @@ def reconstruct_target(job: TargetJob, progress: Progress | None = None) -> dict
                                     f"= {rc.min_frames}")
     try:
         if job.method == "rgbd":
-            fused = fuse_rgbd(frames, camera, cfg, prog, report)
+            fused = fuse_rgbd(frames, camera, cfg, prog, report, cylinder)
         else:
             from pbrcli.reconstruction.sfm import reconstruct_sfm
 
