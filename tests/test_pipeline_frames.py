@@ -112,3 +112,15 @@ def test_ground_estimate_rule() -> None:
     in_flight = GroundEstimate()
     for z in (15.0, 18.0, 20.0):
         assert in_flight.add(z) is None  # started in flight: unknown
+
+
+def test_a_stamp_far_ahead_of_the_poses_does_not_hold_back_the_rest() -> None:
+    fa = FrameAssembler(CAM, T_B_C, max_gap_s=0.5)
+    fa.add_pose(pose(0.0, 0.0), 0.0)
+    fa.add_detections(det(1000.0, [100, 100, 200, 200]), 0.05)  # a wrong stamp, far in the future
+    fa.add_detections(det(0.08, [100, 100, 200, 200]), 0.09)
+    released = []
+    for k in range(1, 40):  # 4 s of poses at 10 Hz
+        released += fa.add_pose(pose(0.1 * k, 0.0), 0.1 * k)
+    assert [f.t for f in released] == [0.08]  # released once the bad one stopped waiting (2 s)
+    assert dict(fa.frames_skipped) == {"ahead_of_poses": 1}

@@ -33,6 +33,11 @@ BOX_TOLERANCE_PX = 1.0
 #: Poses older than this before the oldest stamp still needed are forgotten (s).
 POSE_MEMORY_S = 10.0
 
+#: A detection waits at most this long (s of log time) for the pose stream to pass its
+#: stamp; then it is skipped (``ahead_of_poses``), so that one message with a wrong
+#: stamp far in the future cannot hold back every message behind it.
+MAX_HOLD_S = 2.0
+
 
 @dataclass(frozen=True)
 class Frame:
@@ -162,14 +167,18 @@ class FrameAssembler:
         self.T_b_c = np.asarray(T_b_c, dtype=float)
         self.poses = PoseInterpolator(max_gap_s)
         self._held: deque[tuple[Detections, float]] = deque()
+        self._now = -math.inf  # latest log time seen (s)
+        self._final = False
         self._skips: list[Skip] = []
         self.frames_used = 0
         self.frames_skipped: Counter[str] = Counter()
         self.boxes_dropped: Counter[str] = Counter()
         self.poses_rejected = 0
 
-    def add_pose(self, pose: PoseStamped) -> list[Frame]:
-        """Add one vehicle pose; return the held frames its stamp released."""
+    def add_pose(self, pose: PoseStamped, log_time: float | None = None) -> list[Frame]:
+        """Add one vehicle pose (recorded at ``log_time``, s); return the held frames its stamp released."""
+        if log_time is not None:
+            self._now = max(self._now, log_time)
         if not self.poses.append(pose.t, pose.position, pose.orientation):
             self.poses_rejected += 1
             return []
@@ -177,11 +186,13 @@ class FrameAssembler:
 
     def add_detections(self, det: Detections, log_time: float) -> list[Frame]:
         """Add one detection message recorded at ``log_time`` (s); return ready frames."""
+        self._now = max(self._now, log_time)
         self._held.append((det, log_time))
         return self._release(final=False)
 
     def flush(self) -> list[Frame]:
         """End of log: build or skip every held detection message."""
+        self._final = True
         return self._release(final=True)
 
     def take_skips(self) -> list[Skip]:
@@ -198,7 +209,8 @@ class FrameAssembler:
         while self._held:
             det, log_time = self._held[0]
             t = det.t
-            if not final and np.isfinite(t) and (last is None or t > last):
+            if (not final and np.isfinite(t) and (last is None or t > last)
+                    and self._now - log_time <= MAX_HOLD_S):
                 break  # head-of-line: keep arrival order
             self._held.popleft()
             frame = self._build(det, log_time)
@@ -206,7 +218,9 @@ class FrameAssembler:
                 ready.append(frame)
         # Detections are logged late, but not later than POSE_MEMORY_S: older poses go,
         # so memory does not grow with the log's length.
-        oldest = self._held[0][0].t if self._held else last
+        oldest = last
+        if self._held and last is not None and math.isfinite(self._held[0][0].t):
+            oldest = min(self._held[0][0].t, last)
         first = self.poses.first_stamp
         if (oldest is not None and first is not None and math.isfinite(oldest)
                 and oldest - first > 2 * POSE_MEMORY_S):  # trim now and then, not on every pose
@@ -225,7 +239,7 @@ class FrameAssembler:
             elif t < first:
                 reason = "before_poses"
             elif last is not None and t > last:
-                reason = "after_poses"
+                reason = "after_poses" if self._final else "ahead_of_poses"
             else:
                 reason = "pose_gap"
             self.frames_skipped[reason] += 1

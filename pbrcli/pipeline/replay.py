@@ -190,7 +190,7 @@ class Replay:
         self.counts.poses += 1
         self.ground.add(float(pose.position[2]))
         rejected = self.frames.poses_rejected
-        ready = self.frames.add_pose(pose)
+        ready = self.frames.add_pose(pose, log_time)
         if self.frames.poses_rejected > rejected:
             self.bad_message("pose", "pose not finite or not increasing in time", log_time, advance=False)
         else:
