@@ -44,11 +44,12 @@ class PoseInterpolator:
 
     def append(self, t: float, position: Sequence[float] | FloatArray, q_xyzw: Sequence[float] | FloatArray) -> bool:
         """Add one pose. Returns False (and ignores it) when it is not finite, its
-        quaternion has no norm, or its stamp does not increase."""
+        quaternion has no norm (or one that overflows), or its stamp does not increase."""
         p = np.asarray(position, dtype=float)
         q = np.asarray(q_xyzw, dtype=float)
         n = float(np.linalg.norm(q))
-        if not (np.isfinite(t) and np.all(np.isfinite(p)) and np.all(np.isfinite(q)) and n > 1e-9):
+        # an overflowing norm (components near 1e308) would normalise to zeros: no rotation at all
+        if not (np.isfinite(t) and np.all(np.isfinite(p)) and np.all(np.isfinite(q)) and 1e-9 < n < np.inf):
             return False
         if self._t and t <= self._t[-1]:
             return False
