@@ -45,7 +45,13 @@ def _pbrmap_loop(cam: CameraModel, poses: np.ndarray, frames: list[Any]) -> tupl
 
 
 def _bare_loop(cam: CameraModel, poses: np.ndarray, frames: list[Any]) -> tuple[float, int]:
-    """The minimum an Open3D user writes: tensors in, integrate, nothing else."""
+    """The minimum an Open3D user writes: depth range applied, tensors in, integrate, nothing else.
+
+    The depth range is applied to the image as pbrmap does: Open3D's block
+    allocation does not skip depth beyond ``depth_max`` by itself (measured:
+    without the clip the bare loop ran at 11.5 against pbrmap's 18.5
+    frames/s, same extracted points), which would flatter pbrmap.
+    """
     import open3d as o3d
     import open3d.core as o3c
 
@@ -57,7 +63,8 @@ def _bare_loop(cam: CameraModel, poses: np.ndarray, frames: list[Any]) -> tuple[
     vbg = o3d.t.geometry.VoxelBlockGrid(("tsdf", "weight", "color"), (o3c.float32, o3c.float32, o3c.float32),
                                         ((1), (1), (3)), 0.01, 16, 20000, o3c.Device("CPU:0"))
     for (c, d), T in zip(frames, poses, strict=True):
-        depth = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(d, dtype=np.float32)))
+        dm = np.where((d >= 0.3) & (d <= 4.0), d, np.float32(0.0)).astype(np.float32)
+        depth = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(dm)))
         color = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(c, dtype=np.float32) / 255.0))
         E = o3c.Tensor(invert(T))
         blocks = vbg.compute_unique_block_coordinates(depth, Kt, E, 1.0, 4.0, 4.0)
