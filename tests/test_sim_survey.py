@@ -169,3 +169,40 @@ def test_cli_refuses_a_bad_scenario_in_one_line(tmp_path: Path, capsys: pytest.C
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "overlaps pbr 1" in err and "bad.toml" in err
     assert not (tmp_path / "x.bag").exists()
+
+
+def test_logged_depth_lands_on_the_true_surfaces(tiny: dict[str, Any]) -> None:
+    """Back-project logged depth with the true pose, K and /tf_static mount: points lie on the world."""
+    import open3d as o3d
+
+    res, sc = tiny["a"], tiny["scenario"]
+    truth = json.loads(res.truth.read_text())
+    true = np.load(res.truth.parent / truth["trajectory_file"])
+    world = build_world(sc)
+    scene = o3d.t.geometry.RaycastingScene()
+    for obj in world.objects:
+        scene.add_triangles(o3d.core.Tensor(obj.mesh.vertices.astype(np.float32)),  # type: ignore[call-overload]
+                            o3d.core.Tensor(obj.mesh.triangles.astype(np.uint32)))  # type: ignore[call-overload]
+    with open_log(res.log) as log:
+        tf = next(iter(log.messages(["/tf_static"]))).decode().transforms[0].transform
+        T_b_c = make_transform([tf.translation.x, tf.translation.y, tf.translation.z],
+                               [tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w])
+        info = next(iter(log.messages(["/r200/rgb/camera_info"])))
+        K = conv.to_camera_model(info.decode()).K
+        dists = []
+        for k, m in enumerate(log.messages(["/r200/depth/image_raw/compressedDepth"])):
+            if k % 10:
+                continue
+            im = conv.to_image(m.decode(), m.msgtype)
+            d = np.asarray(im.pixels, dtype=float)
+            v, u = np.nonzero(d > 0)
+            z = d[v, u]
+            pc = np.column_stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z])
+            i = int(np.argmin(np.abs(true[:, 0] - im.t)))
+            T_w_c = make_transform(true[i, 1:4], true[i, 4:8]) @ T_b_c
+            pw = pc @ T_w_c[:3, :3].T + T_w_c[:3, 3]
+            dists.append(scene.compute_distance(o3d.core.Tensor(pw.astype(np.float32))).numpy())  # type: ignore[call-overload]
+    dist = np.concatenate(dists)
+    assert len(dist) > 10000
+    # Depth noise 0.001 z^2 and disparity steps at up to 10 m: a few cm; a wrong frame would be metres.
+    assert np.median(dist) < 0.03 and np.percentile(dist, 95) < 0.15
