@@ -154,6 +154,14 @@ def test_ros2_mcap_with_other_targets(tmp_path: Path) -> None:
         assert roles.color == "/camera/color/image_raw/compressed"
         assert log.topics[roles.detections].msgtype.startswith("vision_msgs/")
         boxes = sum(len(conv.to_detections(m.decode(), m.msgtype)) for m in log.messages([roles.detections]))
+    from mcap.reader import make_reader  # any MCAP tool reads it, not only rosbags
+
+    with open(next((tmp_path / "bag").glob("*.mcap")), "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    assert {c.topic for c in summary.channels.values()} >= {"/camera/color/image_raw/compressed",
+                                                           "/camera/aligned_depth_to_color/image_raw/compressedDepth",
+                                                           "/camera/color/camera_info", "/detections"}
     truth = json.loads(res.truth.read_text())
     assert truth["seed"] == 9 and boxes == truth["detector"]["detections"]
     assert abs(truth["detector"]["precision"] - 0.95) < 0.03
@@ -206,3 +214,17 @@ def test_logged_depth_lands_on_the_true_surfaces(tiny: dict[str, Any]) -> None:
     assert len(dist) > 10000
     # Depth noise 0.001 z^2 and disparity steps at up to 10 m: a few cm; a wrong frame would be metres.
     assert np.median(dist) < 0.03 and np.percentile(dist, 95) < 0.15
+
+
+def test_cli_simulate_writes_log_and_truth(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    text = TINY.replace("[flight]\n", "[flight]\nsearch = false\nestimation = false\n")
+    (tmp_path / "s.toml").write_text(text)
+    main(["simulate", str(tmp_path / "s.toml"), "-o", str(tmp_path / "out" / "f.bag"), "--truth",
+          str(tmp_path / "t.json"), "--format", "ros2-sqlite3", "--precision", "0.9", "--recall", "0.8", "-q"])
+    out = capsys.readouterr().out
+    assert "detector: precision" in out and str(tmp_path / "t.json") in out
+    truth = json.loads((tmp_path / "t.json").read_text())
+    assert truth["log"]["format"] == "ros2-sqlite3" and truth["detector"]["precision_target"] == 0.9
+    assert [s["kind"] for s in truth["flight"]] == ["takeoff", "mapping", "transit", "transit", "land"]
+    with open_log(tmp_path / "out" / "f.bag") as log:
+        assert log.storage.startswith("ros2") and all(getattr(find_roles(log.topics), r) for r in ROLES)
