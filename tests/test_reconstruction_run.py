@@ -215,3 +215,46 @@ def test_sfm_method_on_a_log_without_depth(tmp_path: Path) -> None:
     assert rep["method"] == "sfm" and rep["sfm"]["route"] == "known_poses"
     assert rep["points"]["dense"] > 50
     assert read_laz(run / "reconstructions" / "1" / "compact.laz").points.shape[0] == rep["points"]["compact"]
+
+
+def test_interrupted_run_leaves_nothing_trusted(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import pbrcli.reconstruction.target as target_mod
+    from pbrcli.reconstruction.target import is_complete
+
+    run = make_run(tmp_path, second_target=False, n_per_circle=4)
+
+    def interrupted(path: object, cloud: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(target_mod, "write_laz", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        reconstruct_run(run, Config(), n_jobs=1, progress=False)
+    out = run / "reconstructions" / "1"
+    assert not is_complete(out) and not (out / "reconstruction.json").exists()
+    assert not list(run.rglob("*.tmp-pbrmap"))  # no half file under any name
+    assert json.loads((run / "targets.json").read_text())["targets"][0]["state"] == "converged"
+    monkeypatch.undo()
+    (o,) = reconstruct_run(run, Config(), n_jobs=1, progress=False)
+    assert o.status == "ok" and is_complete(out)
+
+
+def test_cloud_recording_joins_the_replay_recording(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+    import uuid
+
+    run = make_run(tmp_path, second_target=False, n_per_circle=3)
+    info = json.loads((run / "run.json").read_text())
+    info["log"]["sha256"], info["seed"] = "abc123", 7
+    write_json(run / "run.json", info)
+    (o,) = reconstruct_run(run, Config(), n_jobs=1, progress=False)
+    assert o.status == "ok", o.reason
+    rerun = Path(sys.executable).with_name("rerun")
+    if not rerun.exists():
+        pytest.skip("the rerun CLI is not installed beside this Python")
+    out = subprocess.run([str(rerun), "rrd", "print", str(run / "reconstructions" / "1" / "cloud.rrd")],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    # The id RerunRecorder gives the replay of this log and seed (pbrcli.pipeline.source).
+    assert str(uuid.uuid5(uuid.NAMESPACE_URL, "pbrmap:abc123:7")) in out.stdout
+    assert "/world/targets/1/reconstruction/dense" in out.stdout
