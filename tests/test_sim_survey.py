@@ -228,3 +228,15 @@ def test_cli_simulate_writes_log_and_truth(tmp_path: Path, capsys: pytest.Captur
     assert [s["kind"] for s in truth["flight"]] == ["takeoff", "mapping", "transit", "transit", "land"]
     with open_log(tmp_path / "out" / "f.bag") as log:
         assert log.storage.startswith("ros2") and all(getattr(find_roles(log.topics), r) for r in ROLES)
+
+
+def test_interrupted_survey_leaves_no_log(tmp_path: Path) -> None:
+    sc = parse_scenario(TINY, tmp_path / "s.toml")
+
+    def stop(done: int, total: int) -> None:
+        if done > 300:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        simulate(sc, Config(), tmp_path / "f.bag", progress=stop)
+    assert list(tmp_path.iterdir()) == []  # neither the log, nor its temporary, nor a truth file
