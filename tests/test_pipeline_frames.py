@@ -40,9 +40,9 @@ def test_pose_is_interpolated_at_the_image_stamp_and_extrinsic_applied() -> None
 
 def test_detection_ahead_of_the_poses_waits_for_them() -> None:
     fa = FrameAssembler(CAM, T_B_C, max_gap_s=0.5)
-    fa.add_pose(pose(0.0, 0.0))
-    assert fa.add_detections(det(0.05, [100, 100, 200, 200]), log_time=0.06) == []  # no pose after 0.05 yet
-    frames = fa.add_pose(pose(0.1, 2.0))
+    fa.step(pose(0.0, 0.0), 0.0)
+    assert fa.step(det(0.05, [100, 100, 200, 200]), 0.06) == []  # no pose after 0.05 yet
+    frames = fa.step(pose(0.1, 2.0), 0.1)
     assert len(frames) == 1 and frames[0].T_w_b[0, 3] == pytest.approx(1.0)
     assert fa.frames_used == 1 and not fa.frames_skipped
 

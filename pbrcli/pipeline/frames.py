@@ -175,6 +175,15 @@ class FrameAssembler:
         self.boxes_dropped: Counter[str] = Counter()
         self.poses_rejected = 0
 
+    def step(self, message: PoseStamped | Detections, log_time: float) -> list[Frame]:
+        """Take one pose or detection message recorded at ``log_time`` (s); return the frames now ready.
+
+        The stage interface over :meth:`add_pose` and :meth:`add_detections`.
+        """
+        if isinstance(message, PoseStamped):
+            return self.add_pose(message, log_time)
+        return self.add_detections(message, log_time)
+
     def add_pose(self, pose: PoseStamped, log_time: float | None = None) -> list[Frame]:
         """Add one vehicle pose (recorded at ``log_time``, s); return the held frames its stamp released."""
         if log_time is not None:
