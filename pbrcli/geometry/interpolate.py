@@ -9,6 +9,7 @@ pose.
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Sequence
 
 import numpy as np
@@ -63,7 +64,7 @@ class PoseInterpolator:
 
     def forget_before(self, t: float) -> None:
         """Drop poses no longer needed for stamps at or after ``t`` (keeps one before)."""
-        i = int(np.searchsorted(self._t, t, side="right")) - 1
+        i = bisect.bisect_right(self._t, t) - 1
         if i > 0:
             del self._t[:i], self._p[:i], self._q[:i]
 
@@ -72,7 +73,7 @@ class PoseInterpolator:
         ts = self._t
         if not ts or not np.isfinite(t) or t < ts[0] or t > ts[-1]:
             return None
-        j = int(np.searchsorted(ts, t, side="left"))
+        j = bisect.bisect_left(ts, t)
         if ts[j] == t:
             return self._p[j].copy(), self._q[j].copy()
         i = j - 1
