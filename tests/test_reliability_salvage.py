@@ -16,7 +16,7 @@ from pathlib import Path
 
 import faults
 import pytest
-from test_io_fixtures import POSE, write_flight
+from test_io_fixtures import COLOR, POSE, write_flight
 
 from pbrcli.errors import LogError
 from pbrcli.io import messages as conv
@@ -53,7 +53,7 @@ def _damaged_copy(src: Path, tmp: Path) -> tuple[Path, Path]:
 
 
 @pytest.mark.parametrize("name", ["ros1", "ros1-bz2", "ros1-lz4", "mcap", "ros2-mcap", "ros2-mcap-zstd"])
-@pytest.mark.parametrize("where", ["mid chunk 2", "mid chunk 3", "after the data"])
+@pytest.mark.parametrize("where", ["mid chunk 1", "mid chunk 2", "mid chunk 3", "after the data"])
 def test_a_truncated_log_reads_up_to_the_damage(flights: dict[str, Path], tmp_path: Path, name: str,
                                                 where: str) -> None:
     src = flights[name]
@@ -62,7 +62,9 @@ def test_a_truncated_log_reads_up_to_the_damage(flights: dict[str, Path], tmp_pa
     recs = faults.records_of(storage)
     chunks = [r for r in recs if r.kind == "chunk"]
     assert len(chunks) == 3
-    cut = {"mid chunk 2": chunks[1].middle, "mid chunk 3": chunks[2].middle,
+    if where == "mid chunk 1" and name.endswith(("bz2", "lz4", "zstd")):
+        pytest.skip("a compressed chunk cut in the middle does not decompress: nothing before it to read")
+    cut = {"mid chunk 1": chunks[0].middle, "mid chunk 2": chunks[1].middle, "mid chunk 3": chunks[2].middle,
            "after the data": (chunks[2].end + storage.stat().st_size) // 2}[where]
     faults.write_truncated(storage, storage.with_suffix(".cut"), cut)
     storage.with_suffix(".cut").replace(storage)
@@ -129,7 +131,7 @@ def test_nothing_readable_is_still_one_log_error(flights: dict[str, Path], tmp_p
     for name in ("ros1", "mcap"):
         src = flights[name]
         first = next(r for r in faults.records_of(src) if r.kind == "chunk")
-        cut = faults.write_truncated(src, tmp_path / f"head{src.suffix}", first.start + 100)
+        cut = faults.write_truncated(src, tmp_path / f"head{src.suffix}", first.start - 20)
         with pytest.raises(LogError) as err:
             open_log(cut)
         assert str(cut) in str(err.value) and "\n" not in str(err.value)
@@ -161,3 +163,32 @@ def test_a_read_that_fails_midway_keeps_the_messages_before_it(flights: dict[str
     assert got == full[:100]
     assert any(f"reading stopped after 100 of {len(full)} messages" in w and "the rest is lost" in w
                for w in warned), warned
+
+
+@pytest.mark.parametrize("name", ["ros1", "mcap"])
+def test_damage_in_a_record_frame_is_skipped_to_the_next_chunk(flights: dict[str, Path], tmp_path: Path,
+                                                               name: str) -> None:
+    src = flights[name]
+    full, _ = _all(src)
+    recs = faults.records_of(src)
+    chunks = [r for r in recs if r.kind == "chunk"]
+    # The first chunk's header (ROS 1) or length (MCAP) flipped: the indexed reader and the frame of
+    # that record are broken; the second and third chunks are intact.
+    # The file's last bytes are cut too, so that the indexed reader cannot step over the damage; the
+    # topics' definitions, first written in the lost chunk, survive in the index (ROS 1) or summary (MCAP).
+    bad = faults.write_flipped(src, tmp_path / f"bad{src.suffix}", [chunks[0].start + (4 if name == "ros1" else 1)], 8)
+    faults.write_truncated(bad, bad.with_suffix(".cut"), src.stat().st_size - 4)
+    got, warned = _all(bad.with_suffix(".cut").rename(bad))
+    assert any("skipped" in w for w in warned), warned
+    assert not Counter(got) - Counter(full) and 0 < len(got) < len(full)
+    last_frame = max(t for topic, t, _ in full if topic == COLOR)  # written last, in the third chunk
+    assert any(topic == COLOR and t == last_frame for topic, t, _ in got)
+
+
+def test_a_damaged_bag_header_loses_nothing(flights: dict[str, Path], tmp_path: Path) -> None:
+    src = flights["ros1"]
+    full, _ = _all(src)
+    header = next(r for r in faults.records_of(src) if r.kind == "bag_header")
+    got, warned = _all(faults.write_flipped(src, tmp_path / "bad.bag", [header.start + 4], 32))
+    assert sorted(got) == sorted(full)
+    assert any("damaged" in w for w in warned), warned

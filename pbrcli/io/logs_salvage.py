@@ -5,307 +5,29 @@ its index, which rosbag writes only when it closes, or an MCAP file without
 its summary and closing magic. rosbags refuses both. A survey flight cannot
 be flown again, so when the indexed readers fail, :func:`open_salvaged`
 reads the file from its start, one record after the other, as
-``rosbag reindex`` would, and stops at the first record that does not parse
-(or skips a damaged chunk whose frame is intact). What was read is kept, and
-a warning says where the damage is and what was lost.
+``rosbag reindex`` would (:mod:`pbrcli.io.logs_salvage_records`): a chunk
+whose content does not parse or decompress is skipped, damage in a record's
+frame is skipped up to the next intact chunk, and an uncompressed chunk the
+file ends inside gives its complete messages. What was read is kept, and
+warnings say where the damage is and what was lost.
 
-Record layouts (from the format specifications):
-
-- ROS 1 bag 2.0: ``<u32 header_len><header><u32 data_len><data>``; the header
-  is fields ``<u32 len>name=value``; ``op`` 0x05 is a chunk (``compression``
-  none, bz2 or lz4; its data holds connection (0x07) and message (0x02)
-  records), 0x03 the bag header, 0x04 / 0x06 index records.
-- MCAP: ``<u8 opcode><u64 length><content>`` after an 8 byte magic; schemas
-  (0x03), channels (0x04), messages (0x05) and chunks (0x06) holding them;
-  strings are ``<u32 len><utf-8>``.
-
-Messages are yielded sorted within each chunk and in file order across
-chunks (recorders write chunks in time order). Decoding is the indexed
-reader's (:class:`~pbrcli.io.logs_rosbags.RosbagsBackend`), with a type
-store built from the definitions found in the file.
+Messages come in log time order: each record holding messages is read when
+its earliest message is due (a lazy merge of the records, as the indexed
+MCAP reader does with its chunks). Decoding is the indexed reader's
+(:class:`~pbrcli.io.logs_rosbags.RosbagsBackend`), with a type store built
+from the definitions found in the file.
 """
 
 from __future__ import annotations
 
-import contextlib
 import heapq
-import struct
-import zlib
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
 
-from rosbags.interfaces import (
-    Connection,
-    ConnectionExtRosbag1,
-    ConnectionExtRosbag2,
-    MessageDefinition,
-    MessageDefinitionFormat,
-)
-from rosbags.typesys.msg import normalize_msgtype
-
-from pbrcli.io.logs_base import one_line
 from pbrcli.io.logs_rosbags import RosbagsBackend, _embedded_types
+from pbrcli.io.logs_salvage_records import Damage, Scan, mcap_unit, ros1_unit, scan_units
 from pbrcli.io.typestore import build_typestore
-
-#: A record header or non-chunk record larger than this is taken for damage, not read.
-MAX_HEADER = 1 << 20
-#: A chunk larger than this is taken for damage (recorders write chunks of a few MiB).
-MAX_CHUNK = 1 << 30
-
-Record = tuple[int, int, bytes | memoryview]  # (log_time_ns, connection id, raw)
-
-
-class Damage(Exception):
-    """A record that does not parse: where (byte offset) and what."""
-
-    def __init__(self, offset: int, problem: str) -> None:
-        super().__init__(problem)
-        self.offset = offset
-        self.problem = problem
-
-
-@dataclass
-class Scan:
-    """What one pass over a file found: connections, counts, times, and the damage."""
-
-    path: Path
-    size: int
-    connections: dict[int, Connection] = field(default_factory=dict)
-    counts: dict[int, int] = field(default_factory=dict)
-    start_ns: int | None = None
-    end_ns: int | None = None
-    messages: int = 0
-    indexed: int | None = None  # messages the index's chunk records list (ROS 1), when it was read
-    damage: list[str] = field(default_factory=list)
-    stopped_at: int | None = None
-    units: list[tuple[int, int]] = field(default_factory=list)  # (offset, earliest log time) holding messages
-    schemas: dict[int, tuple[str, str, str]] = field(default_factory=dict)  # MCAP: id -> (name, encoding, text)
-
-
-def _fields(header: bytes, offset: int) -> dict[bytes, bytes]:
-    out = {}
-    pos = 0
-    while pos < len(header):
-        if pos + 4 > len(header):
-            raise Damage(offset, "a record header ends inside a field")
-        (n,) = struct.unpack_from("<I", header, pos)
-        item = header[pos + 4: pos + 4 + n]
-        if len(item) != n or b"=" not in item:
-            raise Damage(offset, "a record header field is malformed")
-        name, _, value = item.partition(b"=")
-        out[name] = value
-        pos += 4 + n
-    return out
-
-
-def _ros1_record(buf: BinaryIO | memoryview, pos: int, end: int, limit: int) -> tuple[dict[bytes, bytes], int, int]:
-    """(header fields, data start, data end) of the ROS 1 record at ``pos`` (file or chunk bytes)."""
-    def read(at: int, n: int) -> bytes:
-        if isinstance(buf, memoryview):
-            return bytes(buf[at: at + n])
-        buf.seek(at)
-        return buf.read(n)
-
-    raw = read(pos, 4)
-    if len(raw) < 4:
-        raise Damage(pos, "the file ends inside a record")
-    (hlen,) = struct.unpack("<I", raw)
-    if hlen > MAX_HEADER or pos + 8 + hlen > end:
-        raise Damage(pos, "a record header length runs past the end (truncated or corrupt)")
-    fields = _fields(read(pos + 4, hlen), pos)
-    (dlen,) = struct.unpack("<I", read(pos + 4 + hlen, 4))
-    start = pos + 8 + hlen
-    if dlen > limit or start + dlen > end:
-        raise Damage(pos, "a record's data runs past the end (truncated or corrupt)")
-    return fields, start, start + dlen
-
-
-def _ros1_decompress(kind: bytes, data: bytes, size: int, offset: int) -> bytes:
-    from rosbags.rosbag1.reader import decompressors
-
-    name = kind.decode("ascii", "replace")
-    if name not in decompressors:
-        raise Damage(offset, f"a chunk with unknown compression {name!r}")
-    try:
-        out: bytes = decompressors[name](data)
-    except Exception as exc:  # noqa: BLE001 - bz2/lz4 raise several kinds on corrupt input
-        raise Damage(offset, f"a chunk does not decompress ({one_line(exc)})") from None
-    if len(out) != size:
-        raise Damage(offset, "a chunk's size disagrees with its header")
-    return out
-
-
-def _ros1_connection(fields: dict[bytes, bytes], data: bytes, offset: int) -> Connection:
-    try:
-        cid = struct.unpack("<I", fields[b"conn"])[0]
-        topic = fields[b"topic"].decode()
-        more = _fields(data, offset)
-        msgtype = normalize_msgtype(more[b"type"].decode())
-        msgdef = more.get(b"message_definition", b"").decode()
-    except (KeyError, struct.error, UnicodeDecodeError, ValueError) as exc:
-        raise Damage(offset, f"a connection record is malformed ({one_line(exc)})") from None
-    return Connection(cid, topic, msgtype, MessageDefinition(MessageDefinitionFormat.MSG, msgdef),
-                      more.get(b"md5sum", b"").decode(errors="replace"), 0,
-                      ConnectionExtRosbag1(more.get(b"callerid", b"").decode(errors="replace") or None,
-                                           int(more.get(b"latching", b"0") or b"0")), None)
-
-
-def _ros1_chunk_records(data: memoryview, scan: Scan, base: int) -> list[Record]:
-    out: list[Record] = []
-    pos = 0
-    while pos < len(data):
-        fields, a, b = _ros1_record(data, pos, len(data), len(data))
-        op = fields.get(b"op", b"\x00")[0]
-        if op == 0x07:
-            conn = _ros1_connection(fields, bytes(data[a:b]), base + pos)
-            scan.connections.setdefault(conn.id, conn)
-        elif op == 0x02:
-            try:
-                cid = struct.unpack("<I", fields[b"conn"])[0]
-                sec, nsec = struct.unpack("<II", fields[b"time"])
-            except (KeyError, struct.error):
-                raise Damage(base + pos, "a message record is malformed") from None
-            out.append((sec * 1_000_000_000 + nsec, cid, data[a:b]))
-        pos = b
-    return out
-
-
-def ros1_unit(fh: BinaryIO, pos: int, scan: Scan) -> tuple[list[Record], int]:
-    """The messages of the top-level ROS 1 record at ``pos`` (a chunk's, sorted by time) and the next offset.
-
-    Raises :class:`Damage` when the record's frame does not parse; a chunk
-    whose content is damaged gives no message and a note in ``scan.damage``.
-    """
-    fields, a, b = _ros1_record(fh, pos, scan.size, MAX_CHUNK)
-    op = fields.get(b"op", b"\x00")[0]
-    recs: list[Record] = []
-    if op == 0x05:
-        try:
-            (size,) = struct.unpack("<I", fields.get(b"size", b"\0\0\0\0"))
-            fh.seek(a)
-            data = _ros1_decompress(fields.get(b"compression", b"none"), fh.read(b - a), size, pos)
-            recs = _ros1_chunk_records(memoryview(data), scan, a)
-        except Damage as exc:
-            scan.damage.append(f"chunk at byte {pos} skipped: {exc.problem}")
-            recs = []
-    elif op == 0x06:  # chunk info: (connection, count) pairs of one chunk
-        fh.seek(a)
-        data = fh.read(b - a)
-        pairs = len(data) // 8
-        counts = struct.unpack(f"<{2 * pairs}I", data[: 8 * pairs])
-        scan.indexed = (scan.indexed or 0) + sum(counts[1::2])
-    elif op == 0x07:  # the index's copy of a connection (also the only copy of an empty topic's)
-        fh.seek(a)
-        with contextlib.suppress(Damage):
-            conn = _ros1_connection(fields, fh.read(b - a), pos)
-            scan.connections.setdefault(conn.id, conn)
-    recs.sort(key=lambda r: r[0])
-    return recs, b
-
-
-def _mcap_str(view: memoryview, pos: int) -> tuple[str, int]:
-    (n,) = struct.unpack_from("<I", view, pos)
-    end = pos + 4 + n
-    if end > len(view):
-        raise struct.error("string runs past its record")
-    return bytes(view[pos + 4: end]).decode(), end
-
-
-def _mcap_records(view: memoryview, scan: Scan, base: int, schemas: dict[int, tuple[str, str, str]],
-                  out: list[Record]) -> None:
-    """Schemas, channels and messages of a run of MCAP records (a chunk's, or the file's)."""
-    pos = 0
-    while pos + 9 <= len(view):
-        op = view[pos]
-        (n,) = struct.unpack_from("<Q", view, pos + 1)
-        body = view[pos + 9: pos + 9 + n]
-        if len(body) != n:
-            raise Damage(base + pos, "a record runs past the end (truncated or corrupt)")
-        try:
-            if op == 0x03:
-                (sid,) = struct.unpack_from("<H", body, 0)
-                name, p = _mcap_str(body, 2)
-                encoding, p = _mcap_str(body, p)
-                (dn,) = struct.unpack_from("<I", body, p)
-                schemas[sid] = (name, encoding, bytes(body[p + 4: p + 4 + dn]).decode())
-            elif op == 0x04:
-                cid, sid = struct.unpack_from("<HH", body, 0)
-                topic, p = _mcap_str(body, 4)
-                encoding, p = _mcap_str(body, p)
-                name, kind, text = schemas.get(sid, ("", "", ""))
-                fmt = MessageDefinitionFormat.IDL if kind == "ros2idl" else MessageDefinitionFormat.MSG
-                scan.connections.setdefault(cid, Connection(
-                    cid, topic, normalize_msgtype(name) if name else "", MessageDefinition(fmt, text), "", 0,
-                    ConnectionExtRosbag2(encoding, []), None))
-            elif op == 0x05:
-                cid, _seq, log_time, _pub = struct.unpack_from("<HIQQ", body, 0)
-                out.append((log_time, cid, body[22:]))
-            elif op == 0x06:
-                _t0, _t1, size, crc = struct.unpack_from("<QQQI", body, 0)
-                compression, p = _mcap_str(body, 28)
-                (rn,) = struct.unpack_from("<Q", body, p)
-                data = body[p + 8: p + 8 + rn]
-                if compression:
-                    from rosbags.rosbag2.storage_mcap import decompress
-
-                    try:
-                        data = memoryview(decompress(bytes(data), compression, size, crc))
-                    except Exception as exc:  # noqa: BLE001 - zstd/lz4 raise several kinds
-                        raise Damage(base + pos, f"a chunk does not decompress ({one_line(exc)})") from None
-                elif crc and zlib.crc32(data) != crc:  # 0: no CRC written (rosbags writes none)
-                    scan.damage.append(f"chunk at byte {base + pos} fails its CRC: its messages may be corrupt")
-                chunk: list[Record] = []
-                _mcap_records(data, scan, base + pos, schemas, chunk)
-                chunk.sort(key=lambda r: r[0])
-                out.extend(chunk)
-        except (struct.error, UnicodeDecodeError) as exc:
-            raise Damage(base + pos, f"a record is malformed ({one_line(exc)})") from None
-        if op in (0x02, 0x0F):  # footer, data end: the summary after it repeats what was read
-            return
-        pos += 9 + n
-
-
-def mcap_unit(fh: BinaryIO, pos: int, scan: Scan) -> tuple[list[Record], int]:
-    """The messages of the top-level MCAP record at ``pos`` (a chunk's, sorted by time) and the next offset.
-
-    The footer and the data-end record end the data: the next offset is then
-    the file's size. Raises :class:`Damage` as :func:`ros1_unit` does.
-    """
-    fh.seek(pos)
-    head = fh.read(9)
-    if len(head) < 9:
-        raise Damage(pos, "the file ends inside a record (truncated)")
-    op = head[0]
-    (n,) = struct.unpack_from("<Q", head, 1)
-    if n > MAX_CHUNK or pos + 9 + n > scan.size:
-        raise Damage(pos, "a record runs past the end of the file (truncated or corrupt)")
-    out: list[Record] = []
-    fh.seek(pos)
-    try:
-        _mcap_records(memoryview(fh.read(9 + n)), scan, pos, scan.schemas, out)
-    except Damage as exc:
-        if op != 0x06:
-            raise
-        scan.damage.append(f"chunk at byte {pos} skipped: {exc.problem}")
-        out = []
-    return out, scan.size if op in (0x02, 0x0F) else pos + 9 + n
-
-
-def scan_units(fh: BinaryIO, scan: Scan, ros1: bool) -> Iterator[tuple[int, list[Record]]]:
-    """(offset, messages) of each top-level record from the start, up to the end or the first damage."""
-    unit = ros1_unit if ros1 else mcap_unit
-    pos = len(b"#ROSBAG V2.0\n") if ros1 else 8
-    while pos < scan.size - (0 if ros1 else 8):
-        try:
-            recs, nxt = unit(fh, pos, scan)
-        except Damage as exc:
-            scan.damage.append(f"byte {exc.offset}: {exc.problem}")
-            scan.stopped_at = exc.offset
-            return
-        yield pos, recs
-        pos = nxt
 
 
 class SalvageBackend(RosbagsBackend):
@@ -352,6 +74,10 @@ class SalvageBackend(RosbagsBackend):
                             else sum(indexed) if len(indexed) == len(scans) else total)
         self.storage = "ros1" if self.ros1 else self._storage_name()
         conns = [c._replace(msgcount=s.counts.get(c.id, 0)) for s in scans for c in s.connections.values()]
+        orphans = sum(n for s in scans for cid, n in s.counts.items() if cid not in s.connections)
+        if orphans:
+            self.warnings.append(f"{orphans} messages skipped: their topic and type were defined in the "
+                                 "damaged part of the log")
         self.topic_formats = {c.topic: "ros1" if self.ros1 else getattr(c.ext, "serialization_format", "cdr")
                               for c in conns}
         if any(f not in ("ros1", "cdr") for f in self.topic_formats.values()):
