@@ -149,14 +149,20 @@ def test_errors_name_the_file(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("fmt", ["ros1", "mcap"])
 def test_truncated_log_is_a_log_error(tmp_path: Path, fmt: str) -> None:
+    """Cut before any message: one LogError; cut later: the messages before the cut, with a warning
+    (docs/reliability.md; tests/test_reliability_salvage.py has the details)."""
     path = write_flight(tmp_path / "f", fmt, n=3)
     data = path.read_bytes()
     cut = tmp_path / f"cut{path.suffix}"
-    cut.write_bytes(data[: len(data) // 2])
+    cut.write_bytes(data[:40])
     with pytest.raises(LogError) as err:
         with open_log(cut) as log:
             list(log.messages())
     assert str(cut) in str(err.value) and "\n" not in str(err.value)
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.warns(LogWarning, match="lost"), open_log(cut) as log:
+        n = len(list(log.messages()))
+    assert 0 < n < sum(flight_counts(3).values())
 
 
 def test_corrupt_chunk_is_a_log_error_not_a_crash(tmp_path: Path) -> None:
