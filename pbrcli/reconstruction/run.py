@@ -138,6 +138,7 @@ def run_jobs(jobs: Sequence[TargetJob], n_jobs: int, progress: bool) -> list[dic
         if n_jobs <= 1 or len(jobs) <= 1:
             for job in jobs:
                 reports[job.target_id] = reconstruct_target(job, _bar_progress(bars, job.target_id))
+                bars.update(job.target_id, str(reports[job.target_id]["status"]), 1, 1)
         else:
             ctx = mp.get_context("spawn")
             with ctx.Manager() as manager:
@@ -158,10 +159,15 @@ def run_jobs(jobs: Sequence[TargetJob], n_jobs: int, progress: bool) -> list[dic
                     with ProcessPoolExecutor(max_workers=min(n_jobs, len(jobs)), mp_context=ctx) as pool:
                         futures = {pool.submit(_worker, job, queue): job for job in jobs}
                         for fut in as_completed(futures):
-                            reports[futures[fut].target_id] = fut.result()
+                            tid = futures[fut].target_id
+                            reports[tid] = fut.result()
+                            stop_status = str(reports[tid]["status"])
+                            queue.put((tid, stop_status, 1, 1))
                 finally:
                     stop.set()
                     th.join()
+                    while not queue.empty():  # what the pump had not drawn yet
+                        bars.update(*queue.get_nowait())
     finally:
         bars.close()
     return [reports[j.target_id] for j in jobs]
