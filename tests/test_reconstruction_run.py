@@ -30,7 +30,8 @@ RATE = 5.0  # frames per second
 
 def make_run(tmp: Path, *, depth_encoding: str | None = None, with_depth: bool = True,
              depth_offset: float = 0.0, n_per_circle: int = 10, events: bool = True,
-             second_target: bool = True, size: tuple[int, int] = (W, H)) -> Path:
+             second_target: bool = True, size: tuple[int, int] = (W, H), fmt: str = "ros1",
+             compressed: bool = False) -> Path:
     """A ROS 1 bag of one mapping pass around a synthetic rock, and the RUN folder replay would write."""
     from pbrcli.io.writer import LogWriter
 
@@ -43,9 +44,9 @@ def make_run(tmp: Path, *, depth_encoding: str | None = None, with_depth: bool =
     renderer = Renderer(scene, cam)
     t0 = 100.0
     stamps = t0 + np.arange(len(truth)) / RATE
-    log = tmp / "flight.bag"
+    log = tmp / {"ros1": "flight.bag", "mcap": "flight.mcap"}.get(fmt, "flight_bag")
     pose_rows = []
-    with LogWriter(log, "ros1") as w:
+    with LogWriter(log, fmt) as w:
         w.write_camera_info("/camera/color/camera_info", t0, cam)
         # Poses at 4x the frame rate, interpolated between frames (the body pose is T_w_c @ T_c_b).
         for k in range(len(truth) - 1):
@@ -63,10 +64,12 @@ def make_run(tmp: Path, *, depth_encoding: str | None = None, with_depth: bool =
         pose_rows.append([stamps[-1], *Tl[:3, 3], *matrix_to_quat(Tl[:3, :3])])
         for k, T in enumerate(truth):
             c, d = renderer.render(T)
-            w.write_image("/camera/color/image_raw", Image(stamps[k], c, False, "camera"))
+            w.write_image("/camera/color/image_raw", Image(stamps[k], c, False, "camera"), compressed=compressed,
+                          compression_format="png")
             if with_depth:
                 dimg = Image(stamps[k] + depth_offset, d, True, "camera")
-                w.write_image("/camera/depth/image_raw", dimg, encoding=depth_encoding or "32FC1")
+                w.write_image("/camera/depth/image_raw", dimg, encoding=depth_encoding or "32FC1",
+                              compressed=compressed)
     run = tmp / "RUN"
     run.mkdir()
     np.save(run / "poses.npy", np.asarray(pose_rows, dtype=np.float64))
@@ -74,7 +77,7 @@ def make_run(tmp: Path, *, depth_encoding: str | None = None, with_depth: bool =
     roles = {"pose": "/mavros/local_position/pose", "camera_info": "/camera/color/camera_info",
              "color": "/camera/color/image_raw", "depth": "/camera/depth/image_raw" if with_depth else None}
     write_json(run / "run.json", {
-        "format_version": 1, "log": {"paths": [str(log)], "storage": "ros1"}, "roles": roles,
+        "format_version": 1, "log": {"paths": [str(log)], "storage": fmt}, "roles": roles,
         "camera": {"K": cam.K.tolist(), "distortion": [0.0] * 5, "width": size[0], "height": size[1], "frame_id": "camera"},
         "T_b_c": T_b_c.tolist(), "T_b_c_source": "config", "start": t0, "end": float(stamps[-1])})
     bcyl = {"centre": [0.0, 0.0], "z_min": 0.0, "z_max": 0.9, "radius": 0.65}
@@ -258,3 +261,13 @@ def test_cloud_recording_joins_the_replay_recording(tmp_path: Path) -> None:
     # The id RerunRecorder gives the replay of this log and seed (pbrcli.pipeline.source).
     assert str(uuid.uuid5(uuid.NAMESPACE_URL, "pbrmap:abc123:7")) in out.stdout
     assert "/world/targets/1/reconstruction/dense" in out.stdout
+
+
+@pytest.mark.parametrize(("fmt", "compressed"), [("ros2-sqlite3", False), ("mcap", True)])
+def test_other_log_formats_and_compressed_images(tmp_path: Path, fmt: str, compressed: bool) -> None:
+    run = make_run(tmp_path, second_target=False, n_per_circle=4, fmt=fmt, compressed=compressed)
+    (o,) = reconstruct_run(run, Config(), n_jobs=1, progress=False)
+    assert o.status == "ok", o.reason
+    rep = json.loads((run / "reconstructions" / "1" / "reconstruction.json").read_text())
+    assert rep["frames"]["paired"] == 8 and rep["frames_used"] == 8
+    assert rep["points"]["dense"] > 3000
