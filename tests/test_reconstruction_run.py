@@ -271,3 +271,15 @@ def test_other_log_formats_and_compressed_images(tmp_path: Path, fmt: str, compr
     rep = json.loads((run / "reconstructions" / "1" / "reconstruction.json").read_text())
     assert rep["frames"]["paired"] == 8 and rep["frames_used"] == 8
     assert rep["points"]["dense"] > 3000
+
+
+def test_run_without_camera_mount_is_a_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run = make_run(tmp_path, second_target=False, n_per_circle=3)
+    info = json.loads((run / "run.json").read_text())
+    del info["T_b_c"]
+    write_json(run / "run.json", info)
+    with pytest.raises(SystemExit) as exc:
+        main(["reconstruct", str(run), "-q"])
+    assert exc.value.code == 1
+    err = capsys.readouterr().err
+    assert "run.json" in err and "T_b_c" in err and "Traceback" not in err

@@ -58,6 +58,9 @@ def build_jobs(run: RunFolder, cfg: Config, method: str, ids: Sequence[int] | No
     camera = info.get("camera")
     if not camera or "K" not in camera:
         raise RunFolderError("run.json has no camera model (the log had no CameraInfo?)", run.path / "run.json")
+    T_b_c = np.asarray(info.get("T_b_c") or [], dtype=float)
+    if T_b_c.shape != (4, 4) or not np.all(np.isfinite(T_b_c)):
+        raise RunFolderError("run.json has no valid 4x4 T_b_c (camera mount)", run.path / "run.json")
     events = list(run.events())
     # The replay's recording id (pbrcli.pipeline.source): the clouds' .rrd files join its recording.
     sha = (info.get("log") or {}).get("sha256")
@@ -73,7 +76,7 @@ def build_jobs(run: RunFolder, cfg: Config, method: str, ids: Sequence[int] | No
             run_path=str(run.path), target_id=tid, b_cylinder=dict(t["b_cylinder"]),
             windows=mapping_windows(events, tid), log_paths=[str(p) for p in run.log_paths],
             color_topic=roles.get("color"), depth_topic=roles.get("depth"), camera=dict(camera),
-            T_b_c=[list(map(float, r)) for r in info["T_b_c"]], config=config_to_dict(cfg), method=method,
+            T_b_c=T_b_c.tolist(), config=config_to_dict(cfg), method=method,
             recording_id=recording_id))
     if ids is not None:
         missing = sorted(set(ids) - {j.target_id for j in jobs})
