@@ -11,7 +11,6 @@ through :class:`~pbrcli.pipeline.replay.Replay`, and writes the RUN folder
 
 from __future__ import annotations
 
-import hashlib
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -26,6 +25,7 @@ from pbrcli.data import TopicRoles
 from pbrcli.errors import BadMessage, MissingRoleError
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.se3 import make_transform
+from pbrcli.io.digest import log_digest
 from pbrcli.pipeline.replay import Recorder, Replay, b_cylinder_record, build_replay, target_records
 from pbrcli.pipeline.run_folder import RunWriter
 from pbrcli.pipeline.summary import summary_dict
@@ -47,18 +47,6 @@ class ReplayResult:
     info: dict[str, Any]
     targets: list[dict[str, Any]]
     elapsed_s: float
-
-
-def log_digest(paths: Sequence[Path]) -> str:
-    """SHA-256 (hex) of the log's files concatenated in path order (a ROS 2 bag folder: its files, sorted)."""
-    h = hashlib.sha256()
-    for p in paths:
-        files = sorted(f for f in p.rglob("*") if f.is_file()) if p.is_dir() else [p]
-        for f in files:
-            with open(f, "rb") as fh:
-                while chunk := fh.read(1 << 20):
-                    h.update(chunk)
-    return h.hexdigest()
 
 
 def _first_camera(reader: Any, topic: str | None, cfg: Config) -> tuple[CameraModel, str, int]:

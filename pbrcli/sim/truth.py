@@ -11,7 +11,6 @@ angles degrees and radians (both given), volume m^3, local ENU frame.
 
 from __future__ import annotations
 
-import hashlib
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ from numpy.typing import NDArray
 
 from pbrcli.analysis.solid import mesh_mass_properties
 from pbrcli.analysis.tipping import TippingResult, min_tipping_angle
+from pbrcli.io.digest import log_digest
 from pbrcli.sim.world import PbrModel, World
 
 FloatArray = NDArray[np.float64]
@@ -113,15 +113,8 @@ def distractor_truth(index: int, vertices: FloatArray) -> dict[str, Any]:
 
 
 def log_sha256(log: str | Path) -> str:
-    """sha256 of a log's files concatenated in sorted path order (a bag file, or a bag folder's files)."""
-    p = Path(log)
-    files = sorted(f for f in p.rglob("*") if f.is_file()) if p.is_dir() else [p]
-    h = hashlib.sha256()
-    for f in files:
-        with open(f, "rb") as fh:
-            for chunk in iter(lambda: fh.read(1 << 20), b""):
-                h.update(chunk)
-    return h.hexdigest()
+    """sha256 of a log (a bag file, or a bag folder's files in path order): the digest replay records."""
+    return log_digest([log])
 
 
 def world_truth(world: World) -> dict[str, Any]:
