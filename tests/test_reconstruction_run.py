@@ -215,7 +215,14 @@ def test_sfm_method_on_a_log_without_depth(tmp_path: Path) -> None:
     (o,) = reconstruct_run(run, Config(), method="sfm", n_jobs=1, progress=False)
     assert o.status == "ok", o.reason
     rep = json.loads((run / "reconstructions" / "1" / "reconstruction.json").read_text())
-    assert rep["method"] == "sfm" and rep["sfm"]["route"] == "known_poses"
+    assert rep["method"] == "sfm"
+    # The synthetic log's poses drift by ~0.1 m: triangulation with them reprojects badly, so the
+    # model comes from incremental mapping placed on the logged positions.
+    from pbrcli.reconstruction.sfm import MAX_REPROJECTION_PX
+
+    known = rep["sfm"]["known_poses_reprojection_error_px"]
+    assert rep["sfm"]["route"] == ("incremental" if known > MAX_REPROJECTION_PX else "known_poses")
+    assert rep["sfm"]["reprojection_error_px"] < MAX_REPROJECTION_PX
     assert rep["points"]["dense"] > 50
     assert read_laz(run / "reconstructions" / "1" / "compact.laz").points.shape[0] == rep["points"]["compact"]
 

@@ -12,9 +12,11 @@ For logs with colour but no depth. Steps:
    see :func:`reconstruct_sfm`), and a similarity transform (Sim3, Umeyama)
    of the camera centres onto the logged ones (the identity here; it
    matters for step 3);
-3. when triangulation with the known poses yields too few points (poses too
-   far off for the epipolar checks), incremental mapping from scratch, its
-   largest model aligned to the logged camera centres by a RANSAC Sim3.
+3. when triangulation with the known poses yields too few points, or a mean
+   reprojection error above :data:`MAX_REPROJECTION_PX` (the logged poses
+   disagree with the images: drift), incremental mapping from scratch, its
+   largest model aligned to the logged camera centres by a Sim3 refitted on
+   the inliers.
 
 COLMAP puts pixel centres at +0.5 (the image's corner at 0), ROS at 0, so
 the principal point is shifted by half a pixel on the way in. Dense
@@ -41,8 +43,13 @@ from pbrcli.reconstruction import NotReconstructed
 
 FloatArray = NDArray[np.float64]
 
-#: Triangulation with the logged poses is trusted when it gives at least this many points.
+#: Triangulation with the logged poses is trusted when it gives at least this many points ...
 MIN_POINTS = 100
+#: ... with a mean reprojection error below this (px): above it the logged poses disagree with
+#: the images (drift), and a model built from the images alone, then placed by Sim3, is better
+#: (measured on the simulated granite_dells pass: 1.76 px, shape error 100 mm held at the log;
+#: 0.29 px, 8.4 mm from incremental mapping).
+MAX_REPROJECTION_PX = 1.0
 
 
 class SfmFailed(NotReconstructed):
@@ -140,6 +147,7 @@ def reconstruct_sfm(colors: list[NDArray[np.uint8]], T_w_c: FloatArray, camera: 
     """Sparse coloured cloud (world frame) of the frames ``colors`` at logged poses ``T_w_c`` (N, 4, 4)."""
     import pycolmap
 
+    pycolmap.logging.minloglevel = 2  # COLMAP's INFO lines would drown the command's summary
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="pbrmap-sfm-") as tmp:
         work = Path(tmp)
@@ -171,7 +179,10 @@ def reconstruct_sfm(colors: list[NDArray[np.uint8]], T_w_c: FloatArray, camera: 
         (work / "tri").mkdir()
         model = pycolmap.triangulate_points(model, db_path, work / "images", work / "tri")
         route = "known_poses"
-        if model.num_points3D() >= MIN_POINTS:
+        known_err = float(model.compute_mean_reprojection_error()) if model.num_points3D() else float("inf")
+        report["sfm"]["known_poses_points"] = int(model.num_points3D())
+        report["sfm"]["known_poses_reprojection_error_px"] = known_err if np.isfinite(known_err) else None
+        if model.num_points3D() >= MIN_POINTS and known_err <= MAX_REPROJECTION_PX:
             ba = pycolmap.BundleAdjustmentOptions()
             # The intrinsics come from CameraInfo; letting BA refine them from a
             # few hundred points of one pass bends the model (measured: 3 cm).
