@@ -66,7 +66,15 @@ def main(argv: list[str] | None = None) -> Any:
     debug = _debug_requested(args)
     try:
         return cli.main(args=args, prog_name="pbrmap", standalone_mode=False)
-    except click.exceptions.Abort:
+    except click.exceptions.Abort as exc:
+        # click turns an EOFError raised anywhere in a command into Abort, as if the user had
+        # pressed Ctrl-D at a prompt; pbrmap has no prompts, so it is a failure to read, not Ctrl-C.
+        if isinstance(exc.__context__, EOFError):
+            if debug:
+                raise exc.__context__ from None
+            click.echo(f"pbrmap: internal error: EOFError: {exc.__context__} (a file ended early; "
+                       "run with --debug for the traceback)", err=True)
+            sys.exit(3)
         click.echo("pbrmap: interrupted", err=True)
         sys.exit(130)
     except KeyboardInterrupt:
