@@ -99,3 +99,23 @@ def test_cli_writes_table_and_refuses_another_logs_truth(tmp_path: Path) -> None
     out = run_cli(str(run), "--truth", str(write_truth(other, digest="cd" * 32)))
     assert out.returncode == 1 and "belongs to another log" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_detection_precision_recall_and_worst_window() -> None:
+    from pbrcli.evaluation.detections import score_frames
+
+    box = np.array([[10.0, 10.0, 50.0, 50.0]])
+    truth = {round(t, 6): box for t in np.arange(0.0, 40.0, 1.0)}
+    frames = []
+    for t in np.arange(0.0, 40.0, 1.0):
+        if t < 20:  # first window: every box found, one false positive in every other frame
+            boxes = np.vstack([box + 1.0, [[200, 200, 240, 240]]]) if int(t) % 2 else box + 1.0
+        else:  # second window: half the boxes missed
+            boxes = box if int(t) % 2 else np.zeros((0, 4))
+        frames.append((float(t), boxes))
+    frames.append((99.0, box))  # a stamp without a true frame is not scored
+    r = score_frames(frames, truth, window_s=20.0, min_boxes=5)
+    assert r["frames"] == 40 and r["windows"] == 2
+    assert r["true_positives"] == 30 and r["false_positives"] == 10 and r["missed"] == 10
+    assert r["precision"] == pytest.approx(0.75) and r["recall"] == pytest.approx(0.75)
+    assert r["worst_precision"] == pytest.approx(20 / 30) and r["worst_recall"] == pytest.approx(0.5)

@@ -31,7 +31,14 @@ def command(run: Path, truth_path: Path, output: Path | None, max_distance: floa
     folder = load_run(run)
     truth = load_truth(truth_path)
     check_truth_matches_run(truth, folder.info)
-    result = evaluate(folder.targets, truth, max_distance)
+    detection = None
+    topic = folder.info.get("roles", {}).get("detections")
+    if truth.detection_frames_file is not None and topic and folder.log_paths:
+        from pbrcli.evaluation.detections import load_true_frames, logged_frames, score_frames
+
+        detection = score_frames(logged_frames(folder.log_paths, topic),
+                                 load_true_frames(truth.detection_frames_file))
+    result = evaluate(folder.targets, truth, max_distance, detection)
     out = output or (folder.path / "evaluation")
     md = table_markdown(result)
     write_json(out / "evaluation.json", result)

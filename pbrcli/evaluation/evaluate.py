@@ -165,8 +165,10 @@ def table_markdown(result: Mapping[str, Any]) -> str:
              "| paper recall |", "| --- | --- | --- | --- | --- | --- | --- |"]
     det = result.get("detection", {})
     if det.get("available"):
-        lines.append(f"| detection (worst) | {_pct(det.get('worst_precision'))} | {_pct(det.get('worst_recall'))} "
-                     f"| | {det.get('frames', '')} frames | {_pct(PAPER_TABLE['detection (worst)'][0])} "
+        lines.append(f"| detection (all frames) | {_pct(det.get('precision'))} | {_pct(det.get('recall'))} "
+                     f"| | {det.get('frames', '')} frames | | |")
+        lines.append(f"| detection (worst {det.get('window_s', 0):g} s window) | {_pct(det.get('worst_precision'))} "
+                     f"| {_pct(det.get('worst_recall'))} | | {det.get('windows', '')} windows | {_pct(PAPER_TABLE['detection (worst)'][0])} "
                      f"| {_pct(PAPER_TABLE['detection (worst)'][1])} |")
     for stage in STAGES:
         s = result["stages"][stage]

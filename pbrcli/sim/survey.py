@@ -206,6 +206,7 @@ def run_survey(sc: Scenario, cfg: Config, log_path: str | Path, truth_path: str 
     p_est = p_map if est_rate is None else _period(est_rate, R)
     kinds = [s.kind for s in flight.segments]
     scored: list[tuple[FloatArray, FloatArray]] = []
+    scored_t: list[float] = []
     counts = {"poses": 0, "gps": 0, "frames": 0, "detections": 0}
     col_topic = topics.color + ("/compressed" if cam["compressed"] else "")
     dep_topic = topics.depth + ("/compressedDepth" if cam["compressed"] else "")
@@ -238,10 +239,12 @@ def run_survey(sc: Scenario, cfg: Config, log_path: str | Path, truth_path: str 
                                                 camera.width, camera.height, topics.camera_frame)
                 writer.write_detections(topics.detections, det, topics.detection_family)
                 scored.append((det.boxes, np.asarray(truth_boxes, dtype=float).reshape(-1, 4)))
+                scored_t.append(t)
                 counts["detections"] += 1
             if progress is not None and (i % 30 == 0 or i == n - 1):
                 progress(i + 1, n)
     prec, rec, tp, n_det, n_true = score_detections(scored)
+    truth["_detection_frames"] = (scored_t, [b for _, b in scored])
     _write_truth(truth, world, flight, log_path, truth_path, fmt, tick_t, pos, q, camera, cfg,
                  {"precision_target": detector.precision, "recall_target": detector.recall,
                   "precision": prec, "recall": rec, "true_positives": tp, "detections": n_det,
@@ -263,6 +266,14 @@ def _write_truth(truth: dict[str, Any], world: World, flight: Flight, log_path: 
     with atomic_open(truth_path.parent / f"{stem}.poses.npy", "wb") as fh:
         np.save(fh, traj, allow_pickle=False)
     truth["trajectory_file"] = f"{stem}.poses.npy"
+    # The true box of every PBR the detector could see, per detection message, for evaluate's
+    # per-frame precision and recall: t (F,), offsets (F + 1,) into boxes (B, 4) xmin, ymin, xmax, ymax.
+    frame_t, frame_boxes = truth.pop("_detection_frames")
+    offsets = np.concatenate([[0], np.cumsum([len(b) for b in frame_boxes])]).astype(np.int64)
+    boxes = np.concatenate([*frame_boxes, np.zeros((0, 4))]).astype(np.float64)
+    with atomic_open(truth_path.parent / f"{stem}.boxes.npz", "wb") as fh:
+        np.savez(fh, t=np.asarray(frame_t, dtype=np.float64), offsets=offsets, boxes=boxes)
+    truth["detection_frames_file"] = f"{stem}.boxes.npz"
     truth["log"] = {"path": log_path.name, "format": fmt, "sha256": log_sha256(log_path),
                     "start": T0, "end": float(T0 + tick_t[-1])}
     truth["camera"] = {"K": np.asarray(camera.K).round(9).tolist(), "width": camera.width, "height": camera.height,
