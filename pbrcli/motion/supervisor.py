@@ -168,6 +168,7 @@ class MotionSupervisor:
         self.plan: Plan | None = None
         self._phase: _Phase | None = None
         self._uav: FloatArray | None = None
+        self._uav_yaw: float | None = None
         self._centres: dict[int, FloatArray] = {}
         self._cylinders: dict[int, BCylinder] = {}
 
@@ -191,8 +192,8 @@ class MotionSupervisor:
                         q.remove(tid)
 
     def step(self, t: float, target_states: Mapping[int, str], uav_position: ArrayLike,
-             target_centres: Mapping[int, ArrayLike], b_cylinders: Mapping[int, BCylinder] | None = None
-             ) -> list[MotionDecision]:
+             target_centres: Mapping[int, ArrayLike], b_cylinders: Mapping[int, BCylinder] | None = None,
+             uav_yaw: float | None = None) -> list[MotionDecision]:
         """Advance to log time ``t`` (s); return the decisions taken, in order.
 
         ``target_states`` maps target id to its points-tracker state
@@ -200,9 +201,12 @@ class MotionSupervisor:
         absent from it keeps its last state. ``uav_position`` (3,) m is the
         UAV now, ``target_centres`` the targets' point centres (3,) m and
         ``b_cylinders`` their b-cylinders where known (needed to plan
-        mapping).
+        mapping). ``uav_yaw`` (rad), when given, is the UAV's heading now:
+        plans then start at it rather than turning at once towards the target
+        (an instant turn would lose the detector's track of it).
         """
         self._uav = np.asarray(uav_position, dtype=float).reshape(3)
+        self._uav_yaw = None if uav_yaw is None or not math.isfinite(uav_yaw) else float(uav_yaw)
         for tid, c in target_centres.items():
             self._centres[tid] = np.asarray(c, dtype=float).reshape(3)
         if b_cylinders:
@@ -316,7 +320,8 @@ class MotionSupervisor:
         cyl = self._cylinders.get(tid)
         if cyl is not None and self._uav is not None:
             try:
-                plan = plan_mapping(cyl, self._uav, self.cfg, self.hfov, self.vfov, target_id=tid, t_start=t)
+                plan = plan_mapping(cyl, self._uav, self.cfg, self.hfov, self.vfov, target_id=tid, t_start=t,
+                                    uav_yaw=self._uav_yaw)
             except PlanError as exc:
                 reason += f" (no mapping plan: {exc.message})"
         else:
@@ -347,7 +352,7 @@ class MotionSupervisor:
             c = self._centres.get(tid)
             if c is not None and self._uav is not None:
                 try:
-                    plan = plan_estimation(c, self._uav, self.cfg, target_id=tid, t_start=t)
+                    plan = plan_estimation(c, self._uav, self.cfg, target_id=tid, t_start=t, uav_yaw=self._uav_yaw)
                 except PlanError as exc:
                     reason += f" (no estimation plan: {exc.message})"
             return [self._go(t, MotionState.ESTIMATION, tid, reason, plan)]

@@ -75,8 +75,11 @@ class MotionLink:
         return str(getattr(self.supervisor.state, "value", self.supervisor.state)) == "search"
 
     def step(self, t: float, targets: Mapping[int, Any], changed: set[int], uav_position: FloatArray | None,
-             points: Any) -> list[Event]:
-        """Feed the supervisor at log time ``t`` (s); return the events of its decisions (and of drops)."""
+             points: Any, uav_yaw: float | None = None) -> list[Event]:
+        """Feed the supervisor at log time ``t`` (s); return the events of its decisions (and of drops).
+
+        ``uav_position`` (3,) m and ``uav_yaw`` (rad) are the latest logged pose's.
+        """
         from pbrcli.planning.bcylinder import fit_b_cylinder
         from pbrcli.planning.errors import PlanError
 
@@ -100,7 +103,7 @@ class MotionLink:
                 states[tid] = "deregistered"  # removed from the live targets this iteration
         cyl = {tid: c for tid, c in self._cylinders.items() if tid in targets}
         events: list[Event] = []
-        for d in self.supervisor.step(t, states, uav_position, centres, cyl):
+        for d in self.supervisor.step(t, states, uav_position, centres, cyl, uav_yaw):
             self.decisions.append(d)
             events.append(d.to_event())
             if d.plan is not None and d.target_id is not None and self.plan_sink is not None:

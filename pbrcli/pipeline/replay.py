@@ -21,6 +21,7 @@ generator. It never writes files itself; its sinks do.
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -177,6 +178,7 @@ class Replay:
             searching = (lambda: motion.searching) if motion is not None else (lambda: True)
         self._searching = searching
         self.uav_position: FloatArray | None = None
+        self.uav_yaw: float | None = None
         self._on_target_events = on_target_events
         self._pose_sink = pose_sink
         self.counts = ReplayCounts()
@@ -195,6 +197,9 @@ class Replay:
             self.bad_message("pose", "pose not finite or not increasing in time", log_time, advance=False)
         else:
             self.uav_position = np.asarray(pose.position, dtype=float)
+            x, y, z, w = (float(v) for v in pose.orientation)
+            # heading of the body x axis: yaw of the ZYX Euler angles
+            self.uav_yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
             if self._pose_sink is not None:
                 self._pose_sink(pose.t, pose.position, pose.orientation)
             for r in self.recorders:
@@ -304,7 +309,8 @@ class Replay:
         if self._on_target_events is not None and evs:
             self._on_target_events(evs)
         if self.motion is not None:
-            for d in self.motion.step(t, self.points.targets, set(changed), self.uav_position, self.points):
+            for d in self.motion.step(t, self.points.targets, set(changed), self.uav_position, self.points,
+                                      self.uav_yaw):
                 self.events.add(d)
                 if d["kind"] in _CHANGING_KINDS:
                     changed.append(int(d["id"]))
