@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -24,10 +25,13 @@ from pbrcli.cli._common import build_config, config_options, quiet_option
               help="Detector model's target precision (default: the scenario's, else 0.887).")
 @click.option("--recall", type=click.FloatRange(0.0, 1.0), default=None,
               help="Detector model's target recall (default: the scenario's, else 0.783).")
+@click.option("--closed-loop", is_flag=True,
+              help="Run the replay pipeline live and fly what its motion supervisor decides (the authors' "
+              "system); the decisions are written beside the log as <name>.decisions.jsonl.")
 @config_options
 @quiet_option
 def command(scenario: str, log_path: Path, truth_path: Path | None, fmt: str, seed: int | None,
-            precision: float | None, recall: float | None, config_path: Path | None,
+            precision: float | None, recall: float | None, closed_loop: bool, config_path: Path | None,
             overrides: tuple[str, ...], quiet: bool) -> None:
     """Simulate the scripted survey of SCENARIO (a TOML file, or a shipped name:
     granite_dells, blender_field) and write a flight log plus its ground truth.
@@ -38,6 +42,11 @@ def command(scenario: str, log_path: Path, truth_path: Path | None, fmt: str, se
     camera mount and a detector model's boxes; the truth file holds every
     PBR's centre, b-cylinder, volume, centre of mass, contact and minimum
     tipping angle, with one mesh per PBR and the true trajectory.
+
+    With --closed-loop the UAV searches on the lawn-mower while the very
+    pipeline of `pbrmap replay` runs on what it logs, and flies the
+    estimation circles and mapping circles its motion supervisor decides;
+    `pbrmap replay` of the log repeats those decisions at the same times.
     """
     from tqdm import tqdm
 
@@ -46,6 +55,9 @@ def command(scenario: str, log_path: Path, truth_path: Path | None, fmt: str, se
 
     cfg = build_config(config_path, overrides)
     sc = load_scenario(scenario)
+    if closed_loop:
+        _closed_loop(sc, cfg, log_path, truth_path, fmt, seed, precision, recall, quiet)
+        return
     bar = tqdm(total=1, unit="tick", desc="simulate", file=sys.stderr, disable=quiet, leave=False)
 
     def progress(done: int, total: int) -> None:
@@ -62,4 +74,34 @@ def command(scenario: str, log_path: Path, truth_path: Path | None, fmt: str, se
                f"frames, {c['detections']} detection messages")
     click.echo(f"detector: precision {100 * result.precision:.1f} %, recall {100 * result.recall:.1f} % "
                f"(IoU > 0.5)")
+    click.echo(f"truth: {result.truth}")
+
+
+def _closed_loop(sc: Any, cfg: Any, log_path: Path, truth_path: Path | None, fmt: str, seed: int | None,
+                 precision: float | None, recall: float | None, quiet: bool) -> None:
+    """``--closed-loop``: fly, print what was decided and mapped."""
+    from tqdm import tqdm
+
+    from pbrcli.sim.closed_loop import simulate_closed_loop
+
+    bar = tqdm(total=1.0, unit="s", desc="closed loop", file=sys.stderr, disable=quiet, leave=False,
+               bar_format="{desc}: {n:.0f} s flown [{elapsed}]")
+
+    def progress(done_s: float, total_s: float) -> None:
+        bar.total = total_s
+        bar.n = done_s
+        bar.refresh()
+
+    try:
+        result = simulate_closed_loop(sc, cfg, log_path, truth_path, fmt, seed, precision, recall, progress)
+    finally:
+        bar.close()
+    c = result.counts
+    click.echo(f"{result.log}: {result.duration:.0f} s closed-loop flight, {c['poses']} poses, "
+               f"{c['frames']} colour+depth frames, {c['detections']} detection messages")
+    click.echo(f"detector: precision {100 * result.precision:.1f} %, recall {100 * result.recall:.1f} % "
+               f"(IoU > 0.5)")
+    mapped = ", ".join(str(i) for i in result.mapped) or "none"
+    click.echo(f"motion: {len(result.decisions)} decisions, targets mapped: {mapped} "
+               f"({result.decisions_path.name})")
     click.echo(f"truth: {result.truth}")
