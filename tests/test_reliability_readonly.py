@@ -68,9 +68,11 @@ def test_every_command_leaves_the_log_untouched_and_writes_only_its_output(
     step(["inspect", "--json", str(log)], None)
     step(["replay", str(log), "-o", str(run), "-q"], run)
     (tid,) = faults.mark_converged(run, truth)
-    step(["plan", str(run / "targets.json"), "--id", str(tid)], run)
     step(["reconstruct", str(run), "-q", "-j", "1", *faults.FAST_RECONSTRUCTION], run)
     assert json.loads((run / "reconstructions" / str(tid) / "reconstruction.json").read_text())["status"] == "ok"
+    if fmt != "ros1":
+        return  # the commands below read only the RUN: the ROS 1 pass covers them
+    step(["plan", str(run / "targets.json"), "--id", str(tid)], run)
     step(["report", str(run), "-q", "--surface", "convex_hull"], run)
     step(["evaluate", str(run), "--truth", str(truth)], run)
     step(["view", str(run)], None)
