@@ -192,3 +192,17 @@ def test_a_damaged_bag_header_loses_nothing(flights: dict[str, Path], tmp_path: 
     got, warned = _all(faults.write_flipped(src, tmp_path / "bad.bag", [header.start + 4], 32))
     assert sorted(got) == sorted(full)
     assert any("damaged" in w for w in warned), warned
+
+
+def test_a_log_cut_again_while_open_ends_the_stream_with_a_warning(flights: dict[str, Path], tmp_path: Path) -> None:
+    """A recording still being written changes under the reader: the stream ends, it does not crash."""
+    src = flights["ros1"]
+    chunks = [r for r in faults.records_of(src) if r.kind == "chunk"]
+    log = faults.write_truncated(src, tmp_path / "live.bag", chunks[2].middle)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", LogWarning)
+        with open_log(log) as reader:
+            log.write_bytes(log.read_bytes()[: chunks[1].middle])
+            got = list(reader.messages())
+    assert got
+    assert any("reading stopped" in str(w.message) for w in caught)

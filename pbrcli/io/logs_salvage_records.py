@@ -45,8 +45,13 @@ MAX_CHUNK = 1 << 30
 Record = tuple[int, int, bytes | memoryview]  # (log_time_ns, connection id, raw)
 
 
-class Damage(Exception):
-    """A record that does not parse: where (byte offset) and what."""
+class Damage(ValueError):
+    """A record that does not parse: where (byte offset) and what.
+
+    A ValueError, so that one raised while streaming (a file that changed
+    since it was opened, e.g. a recording still being written) ends the
+    stream with LogReader's warning, like any other read failure.
+    """
 
     def __init__(self, offset: int, problem: str) -> None:
         super().__init__(problem)
