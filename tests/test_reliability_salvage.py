@@ -206,3 +206,19 @@ def test_a_log_cut_again_while_open_ends_the_stream_with_a_warning(flights: dict
             got = list(reader.messages())
     assert got
     assert any("reading stopped" in str(w.message) for w in caught)
+
+
+def test_several_ros1_bags_with_one_damaged_are_all_read(flights: dict[str, Path], tmp_path: Path) -> None:
+    src = flights["ros1"]
+    full, _ = _all(src)
+    chunks = [r for r in faults.records_of(src) if r.kind == "chunk"]
+    cut = faults.write_truncated(src, tmp_path / "b.bag", chunks[1].middle)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", LogWarning)
+        with open_log([src, cut]) as log:
+            got = [(m.topic, m.log_time, bytes(m.raw)) for m in log.messages()]
+    assert len(full) < len(got) < 2 * len(full)
+    assert not Counter(got) - Counter(full + full)
+    assert not Counter(full) - Counter(got)  # the intact bag entirely
+    assert [t for _, t, _ in got] == sorted(t for _, t, _ in got)
+    assert any("b.bag" in str(w.message) and "lost" in str(w.message) for w in caught)
