@@ -57,6 +57,28 @@ def _same_run(a: Path, b: Path) -> None:
         assert np.array_equal(np.load(a / "points" / name), np.load(b / "points" / name)), name
 
 
+def test_replay_killed_and_rerun_gives_the_same_run(sim: faults.SimLog, tmp_path: Path,
+                                                     test_output: Path) -> None:
+    ref = tmp_path / "ref"
+    code, out, err, _ = faults.run_pbrmap(["replay", str(sim.path), "-o", str(ref), "-q"])
+    assert code == 0, err
+    rng = np.random.default_rng(130)
+    seen = {"interrupted": 0, "finished": 0}
+    for k, sig in enumerate([signal.SIGINT, signal.SIGKILL] * 2):
+        run = tmp_path / f"run{k}"
+        delay = float(rng.uniform(0.8, 4.5))
+        code, _, err, sent = faults.run_and_signal(["replay", str(sim.path), "-o", str(run), "-q"], delay, sig)
+        seen[_check_interrupted(code, err, sent, sig, run)] += 1
+        if sent and (run / "run.json").exists():
+            _same_run(ref, run)  # killed after run.json, the last file: the RUN is complete
+        code, _, err, _ = faults.run_pbrmap(["replay", str(sim.path), "-o", str(run), "-q"])
+        assert code == 0, f"rerun after {signal.Signals(sig).name} at {delay:.2f} s: {err}"
+        _same_run(ref, run)
+        assert not faults.leftovers(run)
+    _record(test_output, "replay", seen)
+    assert seen["interrupted"] >= 2
+
+
 def test_reconstruct_killed_and_rerun_gives_the_same_points(sim: faults.SimLog, tmp_path: Path,
                                                              test_output: Path) -> None:
     from pbrcli.config import Config
