@@ -38,7 +38,16 @@ def command(run: Path, truth_path: Path, output: Path | None, max_distance: floa
 
         detection = score_frames(logged_frames(folder.log_paths, topic),
                                  load_true_frames(truth.detection_frames_file))
-    result = evaluate(folder.targets, truth, max_distance, detection)
+    fragility = None
+    frag_file = folder.path / "report" / "fragility.json"
+    if frag_file.is_file():
+        import json
+
+        try:
+            fragility = json.loads(frag_file.read_text()).get("pbrs")
+        except (OSError, ValueError, AttributeError):
+            click.echo(f"note: {frag_file}: not a readable fragility.json, alpha not evaluated")
+    result = evaluate(folder.targets, truth, max_distance, detection, fragility)
     out = output or (folder.path / "evaluation")
     md = table_markdown(result)
     write_json(out / "evaluation.json", result)

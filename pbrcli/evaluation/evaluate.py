@@ -7,10 +7,17 @@ The figures (all computed, none copied):
   detection frame;
 - precision and recall of targets reaching generation, converging,
   converged and mapped (:mod:`pbrcli.evaluation.matching`);
-- for each true PBR matched by a target: the centre error (m) and the share
-  of the true rock's surface inside the target's b-cylinder;
-- where a reconstruction exists: accuracy and completeness against the true
-  mesh; where a fragility analysis exists: the alpha error (deg).
+- for each true PBR matched by a target: the horizontal error of the
+  target's centre (m; the headline: a target's centre is the mean of its
+  particles, which lie on the rock's visible surface and, before
+  convergence, along the viewing rays, so it sits lower than the rock's
+  centre of mass), the signed vertical error (m) and the 3-D error, and the
+  share of the true rock's surface inside the target's b-cylinder;
+- where the RUN has a report (``report/fragility.json``): the report's alpha
+  beside the true one and their difference (deg), or the report's status
+  and reason where it gives no alpha (e.g. "no base"). Reconstruction
+  accuracy and completeness against the true mesh are measured by the tests
+  (``tests/test_end_to_end.py``, :mod:`pbrcli.reconstruction.quality`), not here.
 """
 
 from __future__ import annotations
@@ -51,6 +58,12 @@ class PbrScore:
     centre_error: float | None  # m, 3-D
     horizontal_error: float | None  # m
     inside_b_cylinder: float | None  # share of the true rock surface, [0, 1]
+    vertical_error: float | None = None  # m, target centre z minus the true centre of mass z
+    alpha_deg: float | None = None  # the report's minimum tipping angle
+    alpha_true_deg: float | None = None
+    alpha_error_deg: float | None = None  # report minus truth
+    report_status: str | None = None  # the report's status for the target ("ok", "no base", ...)
+    report_reason: str | None = None
 
 
 def target_records(targets: Sequence[Mapping[str, Any]]) -> list[TargetRecord]:
@@ -99,7 +112,7 @@ def score_pbrs(targets: Sequence[Mapping[str, Any]], truth: Truth, stages: list[
     out = []
     for j, pbr in enumerate(truth.pbrs):
         if j not in best:
-            out.append(PbrScore(pbr.id, None, None, None, None, None))
+            out.append(PbrScore(pbr.id, None, None, None, None, None, alpha_true_deg=pbr.alpha_deg))
             continue
         stage, target_id = best[j]
         t = by_id[target_id]
@@ -113,7 +126,26 @@ def score_pbrs(targets: Sequence[Mapping[str, Any]], truth: Truth, stages: list[
             pbr.id, target_id, stage,
             float(np.linalg.norm(centre - pbr.centre)),
             float(np.linalg.norm(centre[:2] - pbr.centre[:2])),
-            inside))
+            inside, float(centre[2] - pbr.centre[2]), alpha_true_deg=pbr.alpha_deg))
+    return out
+
+
+def with_fragility(scores: Sequence[PbrScore], rows: Sequence[Mapping[str, Any]]) -> list[PbrScore]:
+    """Add the report's alpha (``fragility.json`` rows, by target id) and its error against the truth (deg)."""
+    import dataclasses
+
+    by_id = {int(r["id"]): r for r in rows if "id" in r}
+    out = []
+    for s in scores:
+        row = by_id.get(s.target_id) if s.target_id is not None else None
+        if row is None:
+            out.append(s)
+            continue
+        alpha = row.get("alpha_deg")
+        alpha = None if alpha is None else float(alpha)
+        err = None if alpha is None or s.alpha_true_deg is None else alpha - s.alpha_true_deg
+        out.append(dataclasses.replace(s, alpha_deg=alpha, alpha_error_deg=err,
+                                       report_status=row.get("status"), report_reason=row.get("reason")))
     return out
 
 
@@ -127,11 +159,17 @@ def check_truth_matches_run(truth: Truth, run_info: Mapping[str, Any]) -> None:
 
 
 def evaluate(targets: Sequence[Mapping[str, Any]], truth: Truth, max_distance: float = MATCH_DISTANCE,
-             detection: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The whole evaluation as a JSON-ready dict (see the module docstring)."""
+             detection: Mapping[str, Any] | None = None,
+             fragility: Sequence[Mapping[str, Any]] | None = None) -> dict[str, Any]:
+    """The whole evaluation as a JSON-ready dict (see the module docstring).
+
+    ``fragility`` is the ``pbrs`` list of the RUN's ``report/fragility.json``, when there is one.
+    """
     records = target_records(targets)
     stages = score_stages(records, truth.centres, max_distance)
     pbrs = score_pbrs(targets, truth, stages)
+    if fragility is not None:
+        pbrs = with_fragility(pbrs, fragility)
     result: dict[str, Any] = {
         "matching": {"rule": "a target lies on a true PBR when its centre is within max_distance_m "
                              "(horizontal) of the rock's centre of mass; precision counts targets lying on "
@@ -176,10 +214,31 @@ def table_markdown(result: Mapping[str, Any]) -> str:
         lines.append(f"| {stage} | {_pct(s['precision'])} | {_pct(s['recall'])} | {_pct(s['precision_one_to_one'])} "
                      f"| {s['targets']} | {_pct(paper[0])} | {_pct(paper[1])} |")
     lines.append("")
-    lines.append("| PBR | target | best stage | centre error | inside b-cylinder |")
-    lines.append("| --- | --- | --- | --- | --- |")
+    lines.append("| PBR | target | best stage | horizontal error | vertical error | inside b-cylinder "
+                 "| alpha (report) | alpha (truth) | alpha error |")
+    lines.append("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for p in result["pbrs"]:
-        err = "n/a" if p["centre_error"] is None else f"{p['centre_error']:.2f} m"
-        lines.append(f"| {p['pbr_id']} | {p['target_id'] or '-'} | {p['best_stage'] or 'missed'} | {err} "
-                     f"| {_pct(p['inside_b_cylinder'])} |")
+        lines.append(f"| {p['pbr_id']} | {p['target_id'] or '-'} | {p['best_stage'] or 'missed'} "
+                     f"| {_metres(p.get('horizontal_error'))} | {_metres(p.get('vertical_error'), signed=True)} "
+                     f"| {_pct(p['inside_b_cylinder'])} | {_alpha_cell(p)} | {_deg(p.get('alpha_true_deg'))} "
+                     f"| {_deg(p.get('alpha_error_deg'), signed=True)} |")
+    lines.append("")
+    lines.append("Horizontal error: the target's centre (the mean of its particles) to the rock's centre of "
+                 "mass; the particles lie on the rock's visible surface, so the vertical error is mostly "
+                 "negative and says little about the target's placement.")
     return "\n".join(lines) + "\n"
+
+
+def _metres(x: float | None, signed: bool = False) -> str:
+    return "n/a" if x is None else (f"{x:+.2f} m" if signed else f"{x:.2f} m")
+
+
+def _deg(x: float | None, signed: bool = False) -> str:
+    return "n/a" if x is None else (f"{x:+.1f} deg" if signed else f"{x:.1f} deg")
+
+
+def _alpha_cell(p: Mapping[str, Any]) -> str:
+    if p.get("alpha_deg") is not None:
+        return _deg(p["alpha_deg"])
+    status = p.get("report_status")
+    return f"none ({status})" if status else "no report"
