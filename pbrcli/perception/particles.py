@@ -152,19 +152,25 @@ def box_coordinates(
     pixel of the point (see :func:`project_T`), c the box centre, w and h its
     width and height: the point projects inside the (closed) box exactly when
     ``|d_u| <= 1`` and ``|d_v| <= 1``. The pixel scale and the box are folded
-    into one multiply-add, ``d = a (x/z, y/z) + b``.
+    into the camera transform: with ``d = a (x/z) + b`` per row,
+    ``d = (a x + b z) / z``, so one 3x4 matrix ``S [R_c_w | t_c_w]``
+    (``S = [[a_u, 0, b_u], [0, a_v, b_v], [0, 0, 1]]``) takes the points
+    straight to ``(d z, z)`` and a single division is left.
     """
-    pc = T_c_w[:3, :3] @ points_T
-    pc += T_c_w[:3, 3:4]
+    x0, y0, x1, y1 = np.asarray(box, dtype=float).tolist()
+    bw, bh = x1 - x0, y1 - y0
+    (fx, _, cx), (_, fy, cy), _ = np.asarray(camera.K, dtype=float).tolist()
+    S = np.array([[2.0 * fx / bw, 0.0, (2.0 * cx - x0 - x1) / bw],
+                  [0.0, 2.0 * fy / bh, (2.0 * cy - y0 - y1) / bh],
+                  [0.0, 0.0, 1.0]])
+    A = S @ T_c_w[:3]
+    pc = A[:, :3] @ points_T
+    pc += A[:, 3:4]
     z = pc[2]
     in_front = z > 1e-9
     d = pc[:2]
-    d /= np.where(in_front, z, 1.0)
-    x0, y0, x1, y1 = (float(b) for b in box)
-    bw, bh = x1 - x0, y1 - y0
-    (fx, _, cx), (_, fy, cy), _ = np.asarray(camera.K, dtype=float).tolist()
-    d *= np.array([[2.0 * fx / bw], [2.0 * fy / bh]])
-    d += np.array([[(2.0 * cx - x0 - x1) / bw], [(2.0 * cy - y0 - y1) / bh]])
+    # the common case (the whole cloud ahead of the camera) needs no masked divisor
+    d /= z if in_front.all() else np.where(in_front, z, 1.0)
     return d, in_front
 
 
@@ -173,18 +179,20 @@ def mixture_weights(d: FloatArray, in_front: BoolArray, box: FloatArray, w1: flo
 
     With ``S_x = diag((w/2)^2, (h/2)^2)``, ``N(p; c_x, S_x) = exp(-|d|^2 / 2)
     / (2 pi (w/2) (h/2))`` and ``U_x = 1/(w h)`` where ``max(|d_u|, |d_v|) <=
-    1``. ``d`` is overwritten. Units: 1/px^2.
+    1``, tested as ``max(d_u^2, d_v^2) <= 1`` (the same set: squaring is
+    monotonic and 1 exact). ``d`` is overwritten. Units: 1/px^2.
     """
-    x0, y0, x1, y1 = (float(b) for b in box)
+    x0, y0, x1, y1 = np.asarray(box, dtype=float).tolist()
     bw, bh = x1 - x0, y1 - y0
-    inside = np.maximum(np.abs(d[0]), np.abs(d[1])) <= 1.0
-    d *= d
-    q = d[0] + d[1]
-    q *= -0.5
-    f = np.exp(q, out=q)
+    sq = np.square(d, out=d)
+    inside = np.maximum(sq[0], sq[1]) <= 1.0
+    f = np.add(sq[0], sq[1])
+    f *= -0.5
+    np.exp(f, out=f)
     f *= w1 / (0.5 * math.pi * bw * bh)  # 1 / (2 pi (w/2) (h/2))
-    f += inside * (w2 / (bw * bh))
-    f *= in_front
+    np.add(f, w2 / (bw * bh), out=f, where=inside)
+    if not in_front.all():
+        f *= in_front
     return f
 
 
@@ -202,31 +210,75 @@ def observation_weights(uv: FloatArray, in_front: BoolArray, box: FloatArray, w1
     return mixture_weights(d, in_front, box, w1, w2)
 
 
-def systematic_resample(weights: FloatArray, rng: np.random.Generator) -> NDArray[np.intp]:
-    """Indices (m,) of a systematic (low-variance) resampling of m non-negative weights, in increasing order.
+def systematic_copies(weights: FloatArray, rng: np.random.Generator) -> NDArray[np.intp]:
+    """Copies (m,) of each of m non-negative weights that a systematic (low-variance) resampling takes; they sum to m.
 
-    One draw ``u0 ~ U(0, 1)``; sample j takes the point i whose cumulative
-    weight interval ``[C_(i-1), C_i)`` holds ``(u0 + j) W / m`` (W the total
-    weight). Counting the samples below each ``C_i``, ``N_i = ceil(m C_i / W -
-    u0)`` (a sample exactly on a boundary, probability zero, goes below),
-    gives point i ``N_i - N_(i-1)`` copies: each point is taken floor or ceil
-    of ``m w_i / W`` times, zero-weight points never. O(m), no search.
-    Raises ValueError when W is not positive and finite.
+    One draw ``u ~ U[0, 1)``; sample j (j = 0 .. m-1) sits at ``(1 - u + j)
+    W / m`` (W the total weight; the offset ``1 - u`` is uniform on (0, 1])
+    and takes the point i whose cumulative weight interval ``[C_(i-1), C_i)``
+    holds it. Counting the samples below each ``C_i`` gives ``N_i =
+    floor(m C_i / W + u)`` (exact but where ``m C_i / W + u`` is an integer,
+    probability zero), at most ``floor(m + u) = m``; point i takes ``N_i -
+    N_(i-1)`` copies: floor or ceil of ``m w_i / W``, zero-weight points
+    none. O(m), no search. Raises ValueError when W is not positive and finite.
     """
     m = weights.shape[0]
     cum = np.cumsum(weights)
-    if not 0.0 < cum[-1] < math.inf:
+    total = float(cum[-1])
+    if not 0.0 < total < math.inf:
         raise ValueError("systematic resampling needs a positive, finite total weight")
-    cum /= cum[-1]  # first, so that a tiny total weight cannot overflow m / W
-    cum *= m
-    # ceil(x) as floor(x + 1) by truncation (x > -1): differs only where x is an exact integer
-    cum += 1.0 - rng.random()
+    scale = m / total
+    if scale < math.inf:
+        cum *= scale
+    else:  # a tiny total weight: normalise first so that m / W cannot overflow
+        cum /= total
+        cum *= m
+    cum += rng.random()
     below = cum.astype(np.intp)
-    np.minimum(below, m, out=below)
     copies = np.empty_like(below)
     copies[0] = below[0]
     np.subtract(below[1:], below[:-1], out=copies[1:])
-    return np.repeat(np.arange(m), copies)
+    return copies
+
+
+def systematic_resample(weights: FloatArray, rng: np.random.Generator) -> NDArray[np.intp]:
+    """Indices (m,) of a systematic resampling of m non-negative weights, in increasing order.
+
+    Point i appears ``systematic_copies(weights, rng)[i]`` times (see
+    :func:`systematic_copies`): floor or ceil of ``m w_i / W`` times,
+    zero-weight points never. Raises ValueError when W is not positive and finite.
+    """
+    copies = systematic_copies(weights, rng)
+    return np.repeat(np.arange(copies.shape[0]), copies)
+
+
+_TWO_PI_32 = np.float32(2.0 * math.pi)
+
+
+def gaussian_noise(m: int, std: float, rng: np.random.Generator) -> FloatArray:
+    """(3, m) float64 independent draws of ``N(0, std^2)`` (m when std is in m), by the Box-Muller transform.
+
+    For pairs ``(u1, u2)`` of uniforms, ``r = std sqrt(-2 ln(1 - u1))`` and
+    ``theta = 2 pi u2`` give two independent normals ``r cos(theta)`` and
+    ``r sin(theta)``. ``u1`` is a float64 uniform (53 bits: the tail reaches
+    8.5 std, as a float64 draw's does), the angle a float32 one: its sine and
+    cosine are numpy's vectorised float32 functions, relative error about
+    1e-7, a few nanometres at std = 0.1 m. About twice as fast as
+    ``Generator.standard_normal``, whose ziggurat was most of a target update.
+    """
+    n = 3 * m
+    half = (n + 1) // 2
+    r = rng.random(half)
+    np.subtract(1.0, r, out=r)  # (0, 1]: the logarithm stays finite
+    np.log(r, out=r)
+    r *= -2.0 * std * std
+    np.sqrt(r, out=r)
+    theta = rng.random(half, dtype=np.float32)
+    theta *= _TWO_PI_32
+    out = np.empty((2, half))
+    np.multiply(r, np.cos(theta), out=out[0])
+    np.multiply(r, np.sin(theta, out=theta), out=out[1])
+    return out.reshape(-1)[:n].reshape(3, m)
 
 
 def update_points(
@@ -235,20 +287,22 @@ def update_points(
 ) -> FloatArray | None:
     """Paper Algorithm 2: one particle-filter update of (m, 3) world points with one box; None if all weights are 0.
 
-    ``q_i = p_i + e_i``, ``e_i ~ N(0, noise_std^2 I)`` (m); the NOISY points
-    are projected and weighed by the observation model (:func:`observation_weights`,
-    here through :func:`box_coordinates` and :func:`mixture_weights`; the
-    authors' code weighs the pre-noise projections, a slip method.md
-    corrects), then resampled by :func:`systematic_resample`. Works on the
-    (3, m) transpose, so a Fortran-ordered (m, 3) input (as
-    :func:`generate_points` and this function return) is the fast case.
+    ``q_i = p_i + e_i``, ``e_i ~ N(0, noise_std^2 I)`` (m; :func:`gaussian_noise`);
+    the NOISY points are projected and weighed by the observation model
+    (:func:`observation_weights`, here through :func:`box_coordinates` and
+    :func:`mixture_weights`; the authors' code weighs the pre-noise
+    projections, a slip method.md corrects), then resampled by
+    :func:`systematic_copies`. Works on the (3, m) transpose, so a
+    Fortran-ordered (m, 3) input (as :func:`generate_points` and this
+    function return) is the fast case.
     """
-    noisy = rng.standard_normal((3, points.shape[0]))
-    noisy *= noise_std
+    noisy = gaussian_noise(points.shape[0], noise_std, rng)
     noisy += points.T
     d, in_front = box_coordinates(T_c_w, camera, noisy, box)
     weights = mixture_weights(d, in_front, box, w1, w2)
     total = float(weights.sum())
     if not 0.0 < total < math.inf:
         return None
-    return np.asarray(noisy.take(systematic_resample(weights, rng), axis=1).T)
+    copies = systematic_copies(weights, rng)
+    # repeating whole columns of the (3, m) rows: one pass, no index array
+    return np.asarray(np.repeat(noisy, copies, axis=1).T)

@@ -3,7 +3,9 @@
 Prints median and 90th percentile wall-clock times (perf_counter); asserts
 nothing about time. The update is timed together with its parts, in the same
 run, so that the cost of the Gaussian noise draw (a floor no arithmetic can
-remove: 3 m standard normals) reads side by side with the rest. Run with
+remove: 3 m normals) reads side by side with the rest, and numpy's ziggurat
+``standard_normal`` (what the update drew before the Box-Muller noise) is
+timed beside it. Run with
 ``make bench`` or ``python tests/benchmarks/bench_points.py``.
 """
 
@@ -22,9 +24,10 @@ from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.se3 import invert
 from pbrcli.perception.particles import (
     box_coordinates,
+    gaussian_noise,
     generate_points,
     mixture_weights,
-    systematic_resample,
+    systematic_copies,
     update_points,
 )
 from pbrcli.perception.points import CameraView, PointsTracker
@@ -78,11 +81,13 @@ def test_target_update_m2000() -> None:
         ("one target update, m = 2000 (Alg. 2 + h + KLD)", _times(full_update)),
         ("  Algorithm 2 alone (update_points)",
          _times(lambda: update_points(points, T_c_w, CAM, box, cfg.noise_std, cfg.w1, cfg.w2, rng))),
-        ("  noise draw alone: 3 m standard normals", _times(lambda: rng.standard_normal((3, M)))),
+        ("  noise draw alone: 3 m normals (gaussian_noise)", _times(lambda: gaussian_noise(M, cfg.noise_std, rng))),
+        ("    (numpy standard_normal((3, m)), for comparison)", _times(lambda: rng.standard_normal((3, M)))),
         ("  projection to box units", _times(lambda: box_coordinates(T_c_w, CAM, noisy, box))),
         ("  weights f = w1 N + w2 U", _times(lambda: mixture_weights(d.copy(), front, box, cfg.w1, cfg.w2))),
         ("    (the copy of d the line above includes)", _times(lambda: d.copy())),
-        ("  systematic resampling", _times(lambda: systematic_resample(w, rng))),
+        ("  systematic resampling (copies + repeat)",
+         _times(lambda: np.repeat(noisy, systematic_copies(w, rng), axis=1))),
         ("  statistics (mean, cov, h)", _times(lambda: target.set_points(target.points))),
     ]
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
