@@ -157,15 +157,25 @@ def box_coordinates(
     (``S = [[a_u, 0, b_u], [0, a_v, b_v], [0, 0, 1]]``) takes the points
     straight to ``(d z, z)`` and a single division is left.
     """
+    A = _box_units_matrix(T_c_w, camera, box)
+    pc = A[:, :3] @ points_T
+    pc += A[:, 3:4]
+    return _divide_by_depth(pc)
+
+
+def _box_units_matrix(T_c_w: FloatArray, camera: CameraModel, box: FloatArray) -> FloatArray:
+    """The (3, 4) matrix ``S [R_c_w | t_c_w]`` of :func:`box_coordinates`: world point -> (d_u z, d_v z, z)."""
     x0, y0, x1, y1 = np.asarray(box, dtype=float).tolist()
     bw, bh = x1 - x0, y1 - y0
     (fx, _, cx), (_, fy, cy), _ = np.asarray(camera.K, dtype=float).tolist()
     S = np.array([[2.0 * fx / bw, 0.0, (2.0 * cx - x0 - x1) / bw],
                   [0.0, 2.0 * fy / bh, (2.0 * cy - y0 - y1) / bh],
                   [0.0, 0.0, 1.0]])
-    A = S @ T_c_w[:3]
-    pc = A[:, :3] @ points_T
-    pc += A[:, 3:4]
+    return np.asarray(S @ T_c_w[:3])
+
+
+def _divide_by_depth(pc: FloatArray) -> tuple[FloatArray, BoolArray]:
+    """Rows (d_u z, d_v z, z) (3, m) -> box units (2, m) (a view of ``pc``, divided in place) and ``z > 0``."""
     z = pc[2]
     in_front = z > 1e-9
     d = pc[:2]
@@ -223,7 +233,7 @@ def systematic_copies(weights: FloatArray, rng: np.random.Generator) -> NDArray[
     none. O(m), no search. Raises ValueError when W is not positive and finite.
     """
     m = weights.shape[0]
-    cum = np.cumsum(weights)
+    cum = np.add.accumulate(weights)  # np.cumsum's own overhead is a microsecond more at m = 2000
     total = float(cum[-1])
     if not 0.0 < total < math.inf:
         raise ValueError("systematic resampling needs a positive, finite total weight")
@@ -296,9 +306,13 @@ def update_points(
     Fortran-ordered (m, 3) input (as :func:`generate_points` and this
     function return) is the fast case.
     """
-    noisy = gaussian_noise(points.shape[0], noise_std, rng)
-    noisy += points.T
-    d, in_front = box_coordinates(T_c_w, camera, noisy, box)
+    m = points.shape[0]
+    # homogeneous rows (x, y, z, 1): the projection to box units is then one matrix product, no broadcast add
+    noisy_h = np.empty((4, m))
+    noisy = noisy_h[:3]
+    np.add(gaussian_noise(m, noise_std, rng), points.T, out=noisy)
+    noisy_h[3] = 1.0
+    d, in_front = _divide_by_depth(_box_units_matrix(T_c_w, camera, box) @ noisy_h)
     weights = mixture_weights(d, in_front, box, w1, w2)
     total = float(weights.sum())
     if not 0.0 < total < math.inf:
