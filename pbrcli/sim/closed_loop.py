@@ -50,7 +50,8 @@ from pbrcli.pipeline.replay import ListSink, Replay, build_replay
 from pbrcli.planning.plans import plan_survey
 from pbrcli.sim.closed_loop_flight import DecisionFlight
 from pbrcli.sim.closed_loop_truth import write_closed_loop_truth
-from pbrcli.sim.detector import DetectorModel, boxes_from_hits, score_detections
+from pbrcli.sim.detector import boxes_from_hits, score_detections
+from pbrcli.sim.detector_per_pbr import PerPbrDetectorModel
 from pbrcli.sim.flight import ESTIMATION, MAPPING
 from pbrcli.sim.render import RgbdRenderer
 from pbrcli.sim.scenario import Scenario
@@ -194,7 +195,9 @@ def run_closed_loop(sc: Scenario, cfg: Config, log_path: str | Path, truth_path:
     is flown. Ends ``REST_AFTER`` s after landing (or at ``max_flight_s``).
     ``progress(flight s, expected s)`` is called as it goes. A flight still
     airborne at ``max_flight_s`` (a runaway guard) ends the log there, noted
-    in the truth file's ``closed_loop.landed``.
+    in the truth file's ``closed_loop.landed``. The detector model keeps one
+    recall credit per PBR (:class:`~pbrcli.sim.detector_per_pbr.PerPbrDetectorModel`),
+    so that no rock is starved of hits while others are in view.
     """
     wall0 = time.perf_counter()
     log_path, truth_path = Path(log_path), Path(truth_path)
@@ -222,10 +225,10 @@ def run_closed_loop(sc: Scenario, cfg: Config, log_path: str | Path, truth_path:
     T_b_c_true = make_transform(cfg.camera.extrinsic_translation, cfg.camera.extrinsic_quaternion)
     renderer = RgbdRenderer(world.objects, camera, cam["depth_min"], cam["depth_max"], cam["depth_noise"],
                             np.random.default_rng([sc.seed, 13]))
-    detector = DetectorModel(precision if precision is not None else det_cfg["precision"],
-                             recall if recall is not None else det_cfg["recall"],
-                             np.random.default_rng([sc.seed, 21]), det_cfg["corner_noise"],
-                             det_cfg["clutter_fraction"])
+    detector = PerPbrDetectorModel(precision if precision is not None else det_cfg["precision"],
+                                   recall if recall is not None else det_cfg["recall"],
+                                   np.random.default_rng([sc.seed, 21]), det_cfg["corner_noise"],
+                                   det_cfg["clutter_fraction"])
     render_rng = np.random.default_rng([sc.seed, 22])
     stride = max(1, camera.width // 320)
     p_gps, p_det = _period(pose_cfg["gps_rate_hz"], R), _period(det_cfg["rate_hz"], R)
@@ -238,6 +241,7 @@ def run_closed_loop(sc: Scenario, cfg: Config, log_path: str | Path, truth_path:
     sink = ListSink()
     box: list[Replay] = []
     scored: list[tuple[FloatArray, FloatArray]] = []
+    scored_t: list[float] = []
     counts = {"poses": 0, "gps": 0, "frames": 0, "detections": 0}
     true_poses: list[FloatArray] = []
     expected = survey.duration + 60.0
@@ -279,10 +283,12 @@ def run_closed_loop(sc: Scenario, cfg: Config, log_path: str | Path, truth_path:
                 pbr_boxes, dis_boxes = boxes_from_hits(*renderer.object_hits(T_w_c, stride), stride,
                                                        det_cfg["min_pixels"])
                 truth_boxes = [pbr_boxes[k] for k in sorted(pbr_boxes)]
-                det: Detections = detector.step(t, truth_boxes, [dis_boxes[k] for k in sorted(dis_boxes)],
-                                                camera.width, camera.height, topics.camera_frame)
+                det: Detections = detector.step_ids(t, truth_boxes, sorted(pbr_boxes),
+                                                    [dis_boxes[k] for k in sorted(dis_boxes)],
+                                                    camera.width, camera.height, topics.camera_frame)
                 writer.write_detections(topics.detections, det, topics.detection_family)
                 scored.append((det.boxes, np.asarray(truth_boxes, dtype=float).reshape(-1, 4)))
+                scored_t.append(t)
                 counts["detections"] += 1
             decisions = replay.motion.decisions
             for d in decisions[seen:]:
@@ -308,13 +314,14 @@ def run_closed_loop(sc: Scenario, cfg: Config, log_path: str | Path, truth_path:
     sup = replay.motion.supervisor
     mapped = sorted(int(k) for k in sup.mapped)
     write_closed_loop_truth(truth, world, flight.records(float(true_poses[-1][0])), log_path, truth_path, fmt, np.asarray(true_poses),
-                            camera, cfg, {"precision_target": detector.precision, "recall_target": detector.recall,
+                            camera, cfg, {"precision_target": detector.precision, "recall_target": detector.target_recall,
                                           "precision": prec, "recall": rec, "true_positives": tp,
                                           "detections": n_det, "truth_boxes": n_true, "frames": len(scored),
                                           "iou_threshold": 0.5},
                             {"decisions_file": decisions_path.name, "decisions": len(motion_events),
                              "mapped_targets": mapped, "dropped_targets": sorted(int(k) for k in sup.dropped),
-                             "final_state": str(sup.state.value), "landed": flight.finished, "detection_latency_s": DETECTION_LATENCY})
+                             "final_state": str(sup.state.value), "landed": flight.finished, "detection_latency_s": DETECTION_LATENCY},
+                            scored_t, [b for _, b in scored])
     if progress is not None:
         progress(duration, duration)
     return ClosedLoopResult(log_path, truth_path, decisions_path, duration, counts, prec, rec, motion_events,

@@ -27,12 +27,16 @@ FloatArray = NDArray[np.float64]
 
 def write_closed_loop_truth(truth: dict[str, Any], world: World, flown: list[dict[str, Any]], log_path: Path,
                             truth_path: Path, fmt: str, true_poses: FloatArray, camera: CameraModel, cfg: Config,
-                            detector: dict[str, Any], closed_loop: dict[str, Any]) -> None:
+                            detector: dict[str, Any], closed_loop: dict[str, Any],
+                            frame_t: list[float], frame_boxes: list[FloatArray]) -> None:
     """Write the truth JSON (atomically), the meshes and the true trajectory beside it.
 
     ``flown`` are the flight's segment records (kind, target, t_start, t_end
     in log time s), ``true_poses`` (N, 8) the true trajectory, ``detector``
-    the detector model's measured figures, ``closed_loop`` the outcome.
+    the detector model's measured figures, ``closed_loop`` the outcome;
+    ``frame_t`` (F,) s and ``frame_boxes`` (F of (B_i, 4) px) the true PBR boxes
+    of each detection message, written as the scripted survey writes them
+    (``<truth>.boxes.npz``: ``t``, ``offsets`` (F + 1,) into ``boxes``) for evaluate.
     """
     stem = truth_path.name[:-5] if truth_path.name.endswith(".json") else truth_path.name
     mesh_dir = truth_path.parent / f"{stem}.meshes"
@@ -44,6 +48,11 @@ def write_closed_loop_truth(truth: dict[str, Any], world: World, flown: list[dic
     with atomic_open(truth_path.parent / f"{stem}.poses.npy", "wb") as fh:
         np.save(fh, np.asarray(true_poses, dtype=float), allow_pickle=False)
     truth["trajectory_file"] = f"{stem}.poses.npy"
+    offsets = np.concatenate([[0], np.cumsum([len(b) for b in frame_boxes])]).astype(np.int64)
+    boxes = np.concatenate([*frame_boxes, np.zeros((0, 4))]).astype(np.float64)
+    with atomic_open(truth_path.parent / f"{stem}.boxes.npz", "wb") as fh:
+        np.savez(fh, t=np.asarray(frame_t, dtype=np.float64), offsets=offsets, boxes=boxes)
+    truth["detection_frames_file"] = f"{stem}.boxes.npz"
     truth["log"] = {"path": log_path.name, "format": fmt, "sha256": log_sha256(log_path),
                     "start": float(true_poses[0, 0]), "end": float(true_poses[-1, 0])}
     truth["camera"] = {"K": np.asarray(camera.K).round(9).tolist(), "width": camera.width, "height": camera.height,

@@ -1,0 +1,200 @@
+"""Closed-loop simulation: the replay pipeline flies the UAV, and the log replays to the same decisions."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from pbrcli.cli import main
+from pbrcli.config import Config
+from pbrcli.data import Detections, PoseStamped
+from pbrcli.geometry.camera import CameraModel
+from pbrcli.io.logs import open_log
+from pbrcli.io.messages import to_detections, to_pose
+from pbrcli.motion.supervisor import MotionDecision, MotionState
+from pbrcli.planning.plans import plan_estimation, plan_survey
+from pbrcli.sim.closed_loop import DETECTION_LATENCY, _TapWriter
+from pbrcli.sim.closed_loop_flight import DecisionFlight
+from pbrcli.sim.flight import ESTIMATION, LAND, SEARCH, TAKEOFF, TRANSIT
+
+T0 = 1_600_000_000.0
+
+
+def _flight(cfg: Config) -> DecisionFlight:
+    cam = CameraModel.from_fov(160, 120, 60.0)
+    region = np.array([[-6.0, -4.0], [6.0, -4.0], [6.0, 4.0], [-6.0, 4.0]])
+    survey = plan_survey(region, 6.0, cfg.motion, cam, math.radians(cfg.camera.depression_deg))
+    return DecisionFlight(cfg, survey.trajectory, (0.0, -6.0), 6.0, T0)
+
+
+def _run_until(fl: DecisionFlight, t: float, t_end: float, dt: float = 0.1) -> float:
+    while t < t_end:
+        fl.setpoint(t)
+        t += dt
+    return t
+
+
+def test_flight_takes_off_searches_flies_a_plan_and_resumes_where_it_left_the_lawnmower() -> None:
+    cfg = Config()
+    fl = _flight(cfg)
+    assert np.allclose(fl.setpoint(T0)[:3], [0.0, -6.0, 0.0])
+    assert fl.kind == TAKEOFF
+    t = _run_until(fl, T0, T0 + 40.0)
+    assert fl.kind == SEARCH  # took off, hopped to the lawn-mower's start, searching
+    here = fl.setpoint(t)
+    assert here[2] == pytest.approx(6.0, abs=1e-6)
+    tau_left = fl.current.offset + t - fl.current.t_start
+    plan = plan_estimation(np.array([2.0, 1.0, 0.5]), here[:3], cfg.motion, target_id=1, uav_yaw=float(here[3]),
+                           t_start=t)
+    fl.decide(MotionDecision(t, MotionState.SEARCH, MotionState.ESTIMATION, 1, "target converging", plan=plan), t)
+    assert fl.kind == ESTIMATION
+    assert fl.search_tau == pytest.approx(tau_left)
+    p, _, _, yaw = plan.trajectory.sample(np.array([7.3]))
+    assert np.allclose(fl.setpoint(t + 7.3), [*p[0], yaw[0]])
+    # past the plan's end it holds the end point until the supervisor decides
+    p_end, _, _, _ = plan.trajectory.sample(np.array([plan.duration]))
+    assert np.allclose(fl.setpoint(t + plan.duration + 30.0)[:3], p_end[0])
+    t2 = t + plan.duration + 30.0
+    fl.decide(MotionDecision(t2, MotionState.ESTIMATION, MotionState.SEARCH, 1, "dropped", True), t2)
+    assert fl.kind == TRANSIT
+    t3 = fl.current.t_end
+    fl.setpoint(t3 + 0.05)
+    assert fl.kind == SEARCH
+    p_left, _, _, _ = fl.survey.sample(np.array([tau_left]))
+    assert np.allclose(fl.current.sample(fl.current.t_start)[:3], p_left[0], atol=1e-6)
+    # the rest of the lawn-mower, then home and down
+    t4 = _run_until(fl, t3, t3 + fl.survey.duration + 200.0, dt=0.5)
+    assert fl.finished
+    assert np.allclose(fl.setpoint(t4)[:3], [0.0, -6.0, 0.0], atol=1e-6)
+    kinds = [r["kind"] for r in fl.records(t4)]
+    assert kinds[:4] == [TAKEOFF, TRANSIT, SEARCH, ESTIMATION] and LAND in kinds
+    assert all(r["t_end"] >= r["t_start"] for r in fl.records(t4))
+
+
+def test_the_pipeline_is_fed_exactly_what_a_reader_reads_back(tmp_path: Path) -> None:
+    fed: list[tuple[str, float, Any]] = []
+
+    def feed(role: str, msgtype: str, log_time: float, decoded: Any) -> None:
+        conv = to_pose(decoded, msgtype) if role == "pose" else to_detections(decoded, msgtype)
+        fed.append((role, log_time, conv))
+
+    rng = np.random.default_rng(4)
+    path = tmp_path / "tap.bag"
+    with _TapWriter(path, "ros1", {"/pose": "pose", "/det": "detections"}, feed) as w:
+        for i in range(20):
+            t = T0 + i / 30.0 + 1e-10 * i  # stamps that do not sit on nanoseconds
+            q = rng.normal(size=4)
+            w.write_pose("/pose", PoseStamped(t, rng.normal(size=3) * 10, q / np.linalg.norm(q), "map"))
+            if i % 3 == 0:
+                boxes = np.sort(rng.uniform(0, 150, size=(2, 2, 2)), axis=1).transpose(0, 2, 1).reshape(2, 4)
+                boxes = boxes[:, [0, 2, 1, 3]]
+                w.write_detections("/det", Detections(t, boxes, np.array([0.9, 0.6]), ("pbr", "pbr"), "cam"))
+    read: list[tuple[str, float, Any]] = []
+    with open_log(path) as log:
+        for m in log.messages(["/pose", "/det"]):
+            role = "pose" if m.topic == "/pose" else "detections"
+            dec = m.decode()
+            read.append((role, m.log_time, to_pose(dec, m.msgtype) if role == "pose" else to_detections(dec, m.msgtype)))
+    assert [(r, t) for r, t, _ in fed] == [(r, t) for r, t, _ in read]  # same order, same log times
+    for (role, _, a), (_, _, b) in zip(fed, read, strict=True):
+        assert a.t == b.t
+        if role == "pose":
+            assert np.array_equal(a.position, b.position) and np.array_equal(a.orientation, b.orientation)
+        else:
+            assert np.array_equal(a.boxes, b.boxes) and np.array_equal(a.scores, b.scores)
+    det_lt = [(t, c.t) for r, t, c in fed if r == "detections"]
+    assert all(lt == pytest.approx(st + DETECTION_LATENCY, abs=2e-9) for lt, st in det_lt)
+
+
+# ---------------------------------------------------------------------------------------------
+# The one-PBR Granite Dells world at its own 320 x 240 camera, worst-case detector.
+# (At 160 x 120 the 5 px edge margin is twice the angle: the rock's top leaves the usable image on
+# the estimation circle and the target is dropped as missing, so the shipped scenario is used.)
+
+
+@pytest.fixture(scope="module")
+def closed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    root = tmp_path_factory.mktemp("closed")
+    log = root / "gd.bag"
+    main(["simulate", "granite_dells", "-o", str(log), "--closed-loop", "--precision", "0.887", "--recall",
+          "0.783", "-q"])
+    main(["replay", str(log), "-o", str(root / "RUN"), "--no-recording", "-q"])
+    truth = json.loads((root / "gd.truth.json").read_text())
+    return {"root": root, "log": log, "truth": truth}
+
+
+def _lines(path: Path, kinds: tuple[str, ...]) -> list[dict[str, Any]]:
+    out = []
+    for line in path.read_text().splitlines():
+        ev = json.loads(line)
+        if ev.get("kind") in kinds:
+            out.append(ev)
+    return out
+
+
+@pytest.mark.slow
+def test_closed_loop_maps_the_pbr_with_the_worst_case_detector(closed: dict[str, Any]) -> None:
+    truth = closed["truth"]
+    det = truth["detector"]
+    assert abs(det["precision"] - 0.887) < 0.03 and abs(det["recall"] - 0.783) < 0.03
+    cl = truth["closed_loop"]
+    assert cl["landed"] and cl["final_state"] == "search"
+    assert len(cl["mapped_targets"]) == 1
+    targets = json.loads((closed["root"] / "RUN" / "targets.json").read_text())
+    targets = targets["targets"] if isinstance(targets, dict) else targets
+    mapped = [t for t in targets if t["id"] in cl["mapped_targets"]]
+    pbr = np.array(truth["pbrs"][0]["centre"])
+    assert np.linalg.norm(np.array(mapped[0]["centre"])[:2] - pbr[:2]) < 1.0
+    kinds = [s["kind"] for s in truth["flight"]]
+    assert "estimation" in kinds and "mapping" in kinds and kinds[-2:] == ["land", "hover"]
+
+
+@pytest.mark.slow
+def test_replay_of_the_closed_loop_log_gives_the_same_decisions_at_the_same_times(closed: dict[str, Any]) -> None:
+    root = closed["root"]
+    decided = _lines(root / "gd.decisions.jsonl", ("motion",))
+    replayed = _lines(root / "RUN" / "events.jsonl", ("motion",))
+    assert [d["to"] for d in decided] == ["estimation", "mapping", "search"]
+    assert replayed == decided  # kinds, targets, reasons and log times to the stamp
+    run = json.loads((root / "RUN" / "run.json").read_text())
+    assert run["motion"]["mapped"] == closed["truth"]["closed_loop"]["mapped_targets"]
+
+
+def _sort_gaps(hits: np.ndarray, min_hits: int = 3, missing: int = 10) -> int:
+    """How often a rock found with ``hits`` (per frame) goes ``missing`` frames without a SORT output."""
+    streak, gap, losses = 0, 0, 0
+    for hit in hits:
+        streak = streak + 1 if hit else 0
+        gap = 0 if streak >= min_hits else gap + 1
+        losses += gap == missing
+    return losses
+
+
+def test_per_pbr_recall_never_starves_one_of_two_rocks_in_view() -> None:
+    from pbrcli.sim.detector import DetectorModel, iou, score_detections
+    from pbrcli.sim.detector_per_pbr import PerPbrDetectorModel
+
+    truth = [np.array([100.0, 100.0, 140.0, 140.0]), np.array([300.0, 200.0, 330.0, 240.0])]
+    shared = DetectorModel(0.887, 0.783, np.random.default_rng(2))
+    per_pbr = PerPbrDetectorModel(0.887, 0.783, np.random.default_rng(2))
+    found: dict[str, list[list[bool]]] = {"shared": [], "per_pbr": []}
+    scored = []
+    for _ in range(3000):
+        for name, det in (("shared", shared.step(0.0, truth, [], 640, 480)),
+                          ("per_pbr", per_pbr.step_ids(0.0, truth, [3, 5], [], 640, 480))):
+            found[name].append([bool(len(det.boxes)) and float(iou(b, det.boxes).max()) > 0.5 for b in truth])
+            if name == "per_pbr":
+                scored.append((det.boxes, np.asarray(truth)))
+    shared_losses = sum(_sort_gaps(np.array(found["shared"])[:, k]) for k in range(2))
+    per_pbr_losses = sum(_sort_gaps(np.array(found["per_pbr"])[:, k]) for k in range(2))
+    assert shared_losses > 10  # the shared credit aliases (about 10 per rock per 100 s)
+    assert per_pbr_losses == 0
+    precision, recall, *_ = score_detections(scored)
+    assert abs(precision - 0.887) < 0.01 and abs(recall - 0.783) < 0.01
+    per_rock = np.array(found["per_pbr"]).mean(axis=0)
+    assert np.all(np.abs(per_rock - 0.783) < 0.01)
