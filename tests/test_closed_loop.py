@@ -198,3 +198,51 @@ def test_per_pbr_recall_never_starves_one_of_two_rocks_in_view() -> None:
     assert abs(precision - 0.887) < 0.01 and abs(recall - 0.783) < 0.01
     per_rock = np.array(found["per_pbr"]).mean(axis=0)
     assert np.all(np.abs(per_rock - 0.783) < 0.01)
+
+
+TINY = """
+name = "tiny-closed"
+seed = 3
+[area]
+min = [-5.0, -4.0]
+max = [5.0, 4.0]
+margin = 5.0
+resolution = 0.3
+[camera]
+width = 160
+height = 120
+rate_hz = 2.0
+estimation_rate_hz = 0.5
+search_rate_hz = 0.25
+[flight]
+altitude = 6.0
+[[pbr]]
+position = [1.0, 0.5]
+size = 1.0
+pedestal_height = 0.5
+"""
+
+
+def test_same_scenario_and_seed_give_the_same_closed_loop_log(tmp_path: Path) -> None:
+    from pbrcli.sim.closed_loop import simulate_closed_loop
+    from pbrcli.sim.scenario import parse_scenario
+
+    sc = parse_scenario(TINY, tmp_path / "tiny.toml")
+    out = []
+    for run in ("a", "b"):
+        (tmp_path / run).mkdir()
+        out.append(simulate_closed_loop(sc, Config(), tmp_path / run / "t.bag"))
+    a, b = out
+    assert a.log.read_bytes() == b.log.read_bytes()
+    assert a.truth.read_bytes() == b.truth.read_bytes()
+    assert a.decisions_path.read_bytes() == b.decisions_path.read_bytes()
+    truth = json.loads(a.truth.read_text())
+    assert truth["closed_loop"]["landed"] and truth["flight"][0]["kind"] == TAKEOFF
+    # the logged poses follow the flown setpoints; the true ones are off by the estimator's walk
+    true = np.load(a.truth.with_name("t.truth.poses.npy"))
+    with open_log(a.log) as log:
+        logged = np.array([to_pose(m.decode(), m.msgtype).position
+                           for m in log.messages(["/mavros/local_position/pose"])])
+    assert len(logged) == len(true)
+    off = np.linalg.norm(logged - true[:, 1:4], axis=1)
+    assert 0.01 < off.mean() < 1.5
