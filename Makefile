@@ -64,5 +64,9 @@ test: lint typecheck pytest
 bench: venv
 	$(BIN)/python tests/benchmarks/run_all.py --write docs/performance.md
 
+# Table I over five seeds of the seven-PBR closed-loop survey (about 15 minutes a seed on 2 cores).
+evaluate: venv
+	$(BIN)/python -m pbrcli.evaluation.study --scenario blender_field --seeds 0 1 2 3 4 -o evaluation-study
+
 clean:
-	rm -rf $(VENV) $(DEMO_RUN) .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(DEMO_RUN) evaluation-study .pytest_cache .mypy_cache .ruff_cache
