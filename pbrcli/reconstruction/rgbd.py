@@ -123,7 +123,15 @@ class TsdfIntegrator:
         di, ci = o3d.t.geometry.Image(to_tensor(d)), o3d.t.geometry.Image(to_tensor(c))
         # Open3D wants the extrinsic world-to-camera.
         E = to_tensor(invert(np.asarray(T_w_c, dtype=np.float64)))
-        blocks = self._vbg.compute_unique_block_coordinates(di, self._K, E, 1.0, self.depth_max, self.trunc)
+        try:
+            blocks = self._vbg.compute_unique_block_coordinates(di, self._K, E, 1.0, self.depth_max, self.trunc)
+        except RuntimeError as exc:
+            # Open3D looks for the blocks to touch on a pixel stride: a frame whose few valid
+            # pixels (the b-cylinder mask can leave a handful) all fall between samples touches
+            # none and Open3D raises instead of integrating nothing.
+            if "No block is touched" not in str(exc):
+                raise
+            return 0
         self._vbg.integrate(blocks, di, ci, self._K, self._K, E, 1.0, self.depth_max, self.trunc)
         self.frames += 1
         return valid
