@@ -139,6 +139,8 @@ class Target:
         (xmin, ymin, xmax, ymax) in undistorted px.
     duplicate_of : id of the mapped target this one duplicates, if any.
     track_id : SORT id of the box that generated the target.
+    n_points : number of points of the final cloud (kept when the points
+        themselves are released, see :meth:`release_points`).
     """
 
     id: int
@@ -158,6 +160,7 @@ class Target:
     observations: list[tuple[float, tuple[float, float, float, float], int]] = field(default_factory=list)
     duplicate_of: int | None = None
     track_id: int = -1
+    n_points: int = 0
 
     @classmethod
     def from_points(cls, target_id: int, points: FloatArray, t: float, T_w_c: FloatArray, track_id: int) -> Target:
@@ -167,15 +170,24 @@ class Target:
             id=target_id, state=TargetState.TRACKING, points=points, centre=centre, covariance=cov,
             entropy=differential_entropy(cov), kld=math.nan, n_updates=0, iterations_since_update=0,
             keyframe_T_w_c=np.array(T_w_c, dtype=float), kld_streak=0, created_t=t, last_update_t=t,
-            states=[(t, TargetState.TRACKING)], track_id=track_id)
+            states=[(t, TargetState.TRACKING)], track_id=track_id, n_points=int(points.shape[0]))
 
     def set_points(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Replace the points and refresh centre, covariance and entropy; return the previous (centre, covariance)."""
         old = (self.centre, self.covariance)
         self.points = points
+        self.n_points = int(points.shape[0])
         self.centre, self.covariance = gaussian_of(points)
         self.entropy = differential_entropy(self.covariance)
         return old
+
+    def release_points(self) -> None:
+        """Drop the (m, 3) points (about 48 KB at m = 2000), keeping every statistic and ``n_points``.
+
+        For a deregistered target once its points are saved: the replay's
+        memory must not grow with the number of targets a long log creates.
+        """
+        self.points = np.empty((0, 3))
 
     def enter(self, state: TargetState, t: float) -> TargetState:
         """Move to ``state`` at log time ``t``, recording it; return the previous state."""
@@ -200,7 +212,7 @@ class Target:
             "created_t": self.created_t,
             "last_update_t": self.last_update_t,
             "n_updates": self.n_updates,
-            "n_points": int(self.points.shape[0]),
+            "n_points": self.n_points,
             "centre": [float(v) for v in self.centre],
             "covariance": [[float(v) for v in row] for row in self.covariance],
             "entropy": num(self.entropy),

@@ -152,6 +152,11 @@ class Replay:
     motion : MotionLink, optional
         The motion supervisor's link, fed after every tracking iteration;
         ``searching`` then comes from its state.
+    on_deregistered : callable, optional
+        Called once with each target the points tracker deregisters (after
+        the recorders have drawn it), to save its points; the target's points
+        are then released (``release_points``) so that memory does not grow
+        with the log's length.
     searching : callable, optional
         ``() -> bool``: whether the UAV is searching now (from the motion
         supervisor); always searching when absent.
@@ -163,7 +168,8 @@ class Replay:
                  recorders: Sequence[Recorder] = (), searching: Callable[[], bool] | None = None,
                  on_target_events: Callable[[list[Any]], None] | None = None,
                  pose_sink: Callable[[float, FloatArray, FloatArray], None] | None = None,
-                 motion: MotionLink | None = None) -> None:
+                 motion: MotionLink | None = None,
+                 on_deregistered: Callable[[Any], None] | None = None) -> None:
         self.camera = camera
         self.frames = FrameAssembler(camera, T_b_c, max_gap_s)
         self.sort = sort
@@ -181,6 +187,8 @@ class Replay:
         self.uav_yaw: float | None = None
         self._on_target_events = on_target_events
         self._pose_sink = pose_sink
+        self._on_deregistered = on_deregistered
+        self._n_spilled = 0  # deregistered targets (PointsTracker.history) handed to on_deregistered
         self.counts = ReplayCounts()
         self.last_time: float | None = None
 
@@ -320,6 +328,19 @@ class Replay:
             ids = list(dict.fromkeys(changed))
             for r in self.recorders:
                 r.targets(t, known, ids)
+        if self._on_deregistered is not None:
+            self._spill_deregistered(self._on_deregistered)
+
+    def _spill_deregistered(self, sink: Callable[[Any], None]) -> None:
+        """Hand each newly deregistered target to ``sink``, then release its points."""
+        history = getattr(self.points, "history", ())
+        while self._n_spilled < len(history):
+            target = history[self._n_spilled]
+            self._n_spilled += 1
+            sink(target)
+            release = getattr(target, "release_points", None)
+            if release is not None:
+                release()
 
 
 def sort_frames(cfg: Config, detection_rate_hz: float) -> tuple[int, int]:
@@ -342,13 +363,14 @@ def build_replay(cfg: Config, camera: CameraModel, T_b_c: FloatArray, detection_
                  events: EventSink, recorders: Sequence[Recorder] = (),
                  pose_sink: Callable[[float, FloatArray, FloatArray], None] | None = None,
                  plan_sink: Callable[[int, str, Mapping[str, Any]], str] | None = None,
-                 motion: bool = True) -> Replay:
+                 motion: bool = True, on_deregistered: Callable[[Any], None] | None = None) -> Replay:
     """A :class:`Replay` with the real stages: SORT, the points tracker and the motion supervisor.
 
     The one ``numpy.random.Generator`` of the run is ``default_rng(cfg.seed)``
     and goes to the points tracker (SORT and the supervisor draw nothing).
     With ``motion=False`` there is no supervisor and the UAV counts as
     searching throughout (new targets may be generated at any time).
+    ``on_deregistered`` is :class:`Replay`'s (save a deregistered target's points).
     """
     from pbrcli.perception.points import CameraView, PointsTracker
     from pbrcli.perception.sort import SortTracker
@@ -359,7 +381,8 @@ def build_replay(cfg: Config, camera: CameraModel, T_b_c: FloatArray, detection_
     points = PointsTracker(cfg.points, rng)
     link = MotionLink(build_supervisor(cfg, camera), plan_sink) if motion else None
     return Replay(camera, T_b_c, sort, points, cfg.points.timer_hz, cfg.poses.max_gap_s, events,
-                  view_factory=CameraView, recorders=recorders, pose_sink=pose_sink, motion=link)
+                  view_factory=CameraView, recorders=recorders, pose_sink=pose_sink, motion=link,
+                  on_deregistered=on_deregistered)
 
 
 def b_cylinder_record(target: Any) -> dict[str, Any] | None:

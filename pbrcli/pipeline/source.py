@@ -188,9 +188,16 @@ def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
 
                 recorders.append(RerunRecorder(writer.path / "recording.rrd", start=reader.start,
                                                recording_id=f"{run_id}:{cfg.seed}", b_cylinder_of=b_cylinder_record))
+            # a deregistered target's points are saved at once and dropped from memory (see Replay)
+            saved_points: dict[int, str] = {}
+
+            def save_points(tg: Any) -> None:
+                saved_points[tg.id] = writer.write_points(tg.id, tg.points)
+
             try:
                 replay = build_replay(cfg, camera, T_b_c, det_rate, writer.events, recorders,
-                                      pose_sink=writer.poses.add, plan_sink=writer.write_plan)
+                                      pose_sink=writer.poses.add, plan_sink=writer.write_plan,
+                                      on_deregistered=save_points)
                 t0 = reader.start
                 if bad_infos:
                     for _ in range(bad_infos):
@@ -212,7 +219,8 @@ def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
                     if abort is not None:
                         abort()
                 raise
-            targets = target_records(replay, lambda tg: writer.write_points(tg.id, tg.points))
+            targets = target_records(
+                replay, lambda tg: saved_points.get(tg.id) or writer.write_points(tg.id, tg.points))
             info: dict[str, Any] = {
                 "pbrmap_version": __version__,
                 "log": {"paths": [str(Path(p).resolve()) for p in reader.paths], "sha256": run_id,
