@@ -1,0 +1,52 @@
+"""Replay memory: deregistered targets hand over their points once and then hold none."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pbrcli.config import Config
+from pbrcli.data import Detections
+from pbrcli.pipeline.replay import ListSink, build_replay
+
+sys.path.insert(0, str(Path(__file__).parent))
+import replay_synth as rs  # noqa: E402
+
+
+def test_deregistered_targets_are_saved_once_then_release_their_points() -> None:
+    cfg = Config()
+    saved: dict[int, np.ndarray] = {}
+
+    def save(tg: Any) -> None:
+        assert tg.id not in saved, "a target handed over twice"
+        assert tg.state.value == "deregistered"
+        saved[tg.id] = np.array(tg.points)
+
+    flight = rs.Flight(duration=40.0)
+    rp = build_replay(cfg, rs.camera(), rs.T_b_c(cfg), flight.det_hz, ListSink(), motion=False,
+                      on_deregistered=save)
+    for kind, msg, lt in rs.stream(flight):
+        if kind == "pose":
+            rp.pose(msg, lt)
+            continue
+        assert isinstance(msg, Detections)
+        if 5.0 <= msg.t - 100.0 < 8.0:  # a false positive for 3 s, far from the rock's box, then gone
+            fp = np.array([[40.0, 300.0, 90.0, 350.0]])
+            msg = Detections(msg.t, np.vstack([msg.boxes, fp]), np.full(len(msg.boxes) + 1, 0.9),
+                             ("pbr",) * (len(msg.boxes) + 1))
+        rp.detections(msg, lt)
+    rp.finish()
+    history = rp.points.history  # type: ignore[attr-defined]
+    assert history and sorted(saved) == sorted(tg.id for tg in history)
+    for tg in history:
+        assert saved[tg.id].shape == (cfg.points.m, 3) and np.all(np.isfinite(saved[tg.id]))
+        assert tg.points.shape == (0, 3)  # released
+        rec = tg.to_record()
+        assert rec["n_points"] == cfg.points.m and rec["state"] == "deregistered"
+        # the statistics in targets.json are those of the saved cloud
+        np.testing.assert_allclose(rec["centre"], saved[tg.id].mean(axis=0), rtol=0, atol=1e-9)
+    # live targets keep their clouds
+    assert all(tg.points.shape == (cfg.points.m, 3) for tg in rp.points.targets.values())
