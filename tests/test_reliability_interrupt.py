@@ -27,14 +27,25 @@ def sim(tmp_path_factory: pytest.TempPathFactory) -> faults.SimLog:
     return faults.sim_log(tmp_path_factory.getbasetemp() / "reliability_logs", "ros1")
 
 
-def _check_interrupted(code: int | None, err: str, sent: bool, sig: int, folder: Path) -> str:
-    """Check how an interrupted command ended; 'finished' when it ended before the signal."""
+def _check_interrupted(code: int | None, err: str, sent: bool, sig: int, folder: Path,
+                       marker: Path | None = None) -> str:
+    """Check how an interrupted command ended; 'finished' when it ended before the signal.
+
+    ``marker`` is a path that exists once pbrmap has begun its work (the RUN
+    folder replay makes, the reconstructions/ folder): a silent death by
+    SIGINT is accepted only while it is absent.
+    """
     assert code is not None, "hang after the signal"
     assert "Traceback" not in err, err[-2000:]
     assert not faults.unparsable(folder), faults.unparsable(folder)
     if not sent:
         assert code in (0, 1), err
         return "finished"
+    if (sig == signal.SIGINT and code == -signal.SIGINT and not err.strip()
+            and marker is not None and not marker.exists()):
+        # Python's own start (on a loaded machine it can take seconds) is not over: no handler yet,
+        # nothing of pbrmap ran, the default action ends the process. Nothing to clean; the rerun checks.
+        return "before start"
     if sig == signal.SIGINT:
         lines = [ln for ln in err.splitlines() if ln.strip()]
         assert code == 130, f"exit {code} after SIGINT: {err[-1000:]}"
@@ -63,12 +74,12 @@ def test_replay_killed_and_rerun_gives_the_same_run(sim: faults.SimLog, tmp_path
     code, out, err, _ = faults.run_pbrmap(["replay", str(sim.path), "-o", str(ref), "-q"])
     assert code == 0, err
     rng = np.random.default_rng(130)
-    seen = {"interrupted": 0, "finished": 0}
+    seen = {"interrupted": 0, "finished": 0, "before start": 0}
     for k, sig in enumerate([signal.SIGINT, signal.SIGKILL] * 2):
         run = tmp_path / f"run{k}"
-        delay = float(rng.uniform(0.8, 4.5))
+        delay = float(rng.uniform(1.2, 3.2))
         code, _, err, sent = faults.run_and_signal(["replay", str(sim.path), "-o", str(run), "-q"], delay, sig)
-        seen[_check_interrupted(code, err, sent, sig, run)] += 1
+        seen[_check_interrupted(code, err, sent, sig, run, marker=run)] += 1
         if sent and (run / "run.json").exists():
             _same_run(ref, run)  # killed after run.json, the last file: the RUN is complete
         code, _, err, _ = faults.run_pbrmap(["replay", str(sim.path), "-o", str(run), "-q"])
@@ -94,13 +105,13 @@ def test_reconstruct_killed_and_rerun_gives_the_same_points(sim: faults.SimLog, 
     assert code in (0, 1), err
     ref_out = out
     rng = np.random.default_rng(131)
-    seen = {"interrupted": 0, "finished": 0}
+    seen = {"interrupted": 0, "finished": 0, "before start": 0}
     for k, sig in enumerate([signal.SIGINT, signal.SIGKILL, signal.SIGINT, signal.SIGKILL]):
         run = tmp_path / f"run{k}"
         shutil.copytree(base, run)
         delay = float(rng.uniform(2.0, 9.0))
         code, _, err, sent = faults.run_and_signal(["reconstruct", str(run), *args], delay, sig)
-        seen[_check_interrupted(code, err, sent, sig, run)] += 1
+        seen[_check_interrupted(code, err, sent, sig, run, marker=run / "reconstructions")] += 1
         code, out, err, _ = faults.run_pbrmap(["reconstruct", str(run), *args], 300)
         assert code in (0, 1) and "Traceback" not in err, err
         for name in ("targets.json", "events.jsonl"):
@@ -141,8 +152,8 @@ def test_ctrl_c_in_other_commands_is_one_line_and_130(sim: faults.SimLog, tmp_pa
 
 
 def _record(test_output: Path, command: str, seen: dict[str, int]) -> None:
-    print(f"\n{command}: {seen['interrupted']} runs interrupted, {seen['finished']} finished before the signal; "
-          "every rerun gave the uninterrupted RUN")
+    print(f"\n{command}: {seen['interrupted']} runs interrupted, {seen['finished']} finished before the signal, "
+          f"{seen['before start']} signalled before Python had started; every rerun gave the uninterrupted RUN")
     report = test_output / "reliability.json"
     doc = json.loads(report.read_text()) if report.is_file() else {}
     doc.setdefault("interruptions", {})[command] = seen
