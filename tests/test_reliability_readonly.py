@@ -39,7 +39,12 @@ def test_every_command_leaves_the_log_untouched_and_writes_only_its_output(
         log = Path(shutil.copytree(sim.path, inputs / sim.path.name))
     else:
         log = Path(shutil.copy2(sim.path, inputs / sim.path.name))
-    truth = Path(shutil.copy2(sim.truth, inputs / "tiny.truth.json"))
+    for side in sim.truth.parent.glob("tiny.truth*"):  # the truth file and the files it names
+        if side.is_dir():
+            shutil.copytree(side, inputs / side.name)
+        else:
+            shutil.copy2(side, inputs / side.name)
+    truth = inputs / "tiny.truth.json"
     scenario = Path(shutil.copy2(sim.truth.parent / "tiny.toml", inputs / "tiny.toml"))
     det = inputs / "det.txt"
     det.write_text("1,-1,10,20,30,40,0.9,-1,-1,-1\n2,-1,11,21,30,40,0.9,-1,-1,-1\n3,-1,12,22,30,40,0.9,-1,-1,-1\n")
@@ -81,3 +86,4 @@ def test_every_command_leaves_the_log_untouched_and_writes_only_its_output(
     step(["simulate", str(scenario), "-o", str(out / "sim" / "again.bag"), "-q"], out / "sim")
     step(["replay", str(log), "-o", str(run), "-q", "--no-recording"], run)  # replacing a RUN
     assert not any(tmp.iterdir()), f"temporary files left in TMPDIR: {list(tmp.iterdir())[:5]}"
+
