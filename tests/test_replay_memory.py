@@ -50,3 +50,20 @@ def test_deregistered_targets_are_saved_once_then_release_their_points() -> None
         np.testing.assert_allclose(rec["centre"], saved[tg.id].mean(axis=0), rtol=0, atol=1e-9)
     # live targets keep their clouds
     assert all(tg.points.shape == (cfg.points.m, 3) for tg in rp.points.targets.values())
+
+
+def test_observation_log_reads_back_what_was_appended() -> None:
+    from pbrcli.perception.targets import ObservationLog
+
+    log = ObservationLog()
+    rows = [(100.0 + 0.1 * k, (1.5 * k, 2.0, 3.25 + k, 4.0), k % 3) for k in range(7)]
+    for row in rows:
+        log.append(row)
+    assert len(log) == 7 and list(log) == rows
+    assert log[-1] == rows[-1] and log[0] == rows[0] and log[3] == rows[3]
+    try:
+        log[7]
+    except IndexError:
+        pass
+    else:
+        raise AssertionError("index 7 of 7 observations must raise IndexError")

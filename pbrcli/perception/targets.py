@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import enum
 import math
+from array import array
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -113,6 +115,49 @@ def gaussian_kld(mean_new: FloatArray, cov_new: FloatArray, mean_old: FloatArray
     return 0.5 * (trace + maha - K_DIM + math.log(det_old / det_new))
 
 
+Observation = tuple[float, tuple[float, float, float, float], int]
+
+
+class ObservationLog:
+    """The accepted associations of a target, ``(t, box, track_id)`` each, stored flat.
+
+    ``t`` log time (s), ``box`` (xmin, ymin, xmax, ymax) undistorted px,
+    ``track_id`` the SORT id. Kept in two typed arrays (five float64 and one
+    int64 per observation, 48 bytes) rather than a list of tuples (about
+    290 bytes each): a target seen on every frame of a long log would
+    otherwise grow the replay's memory with the log's length. Reads back as
+    a sequence of plain tuples.
+    """
+
+    __slots__ = ("_ids", "_values")
+
+    def __init__(self) -> None:
+        self._values = array("d")
+        self._ids = array("q")
+
+    def append(self, observation: Observation) -> None:
+        """Add one ``(t, (xmin, ymin, xmax, ymax), track_id)``."""
+        t, (x0, y0, x1, y1), track_id = observation
+        self._values.extend((t, x0, y0, x1, y1))
+        self._ids.append(track_id)
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+    def __getitem__(self, i: int) -> Observation:
+        n = len(self._ids)
+        if not -n <= i < n:
+            raise IndexError("observation index out of range")
+        i %= n
+        t, x0, y0, x1, y1 = self._values[5 * i:5 * i + 5]
+        return t, (x0, y0, x1, y1), self._ids[i]
+
+    def __iter__(self) -> Iterator[Observation]:
+        v = self._values
+        for i, track_id in enumerate(self._ids):
+            yield v[5 * i], (v[5 * i + 1], v[5 * i + 2], v[5 * i + 3], v[5 * i + 4]), track_id
+
+
 @dataclass
 class Target:
     """One candidate rock: its m points and what the tracker knows of it.
@@ -135,7 +180,7 @@ class Target:
     kld_streak : consecutive updates while converging with KLD below the threshold.
     created_t, last_update_t : log time (s) of creation and of the last update.
     states : [(t, state)] every state the target entered, from its creation.
-    observations : [(t, box, track_id)] every accepted association; ``box`` is
+    observations : :class:`ObservationLog` of (t, box, track_id), every accepted association; ``box`` is
         (xmin, ymin, xmax, ymax) in undistorted px.
     duplicate_of : id of the mapped target this one duplicates, if any.
     track_id : SORT id of the box that generated the target.
@@ -157,7 +202,7 @@ class Target:
     created_t: float
     last_update_t: float
     states: list[tuple[float, TargetState]] = field(default_factory=list)
-    observations: list[tuple[float, tuple[float, float, float, float], int]] = field(default_factory=list)
+    observations: ObservationLog = field(default_factory=ObservationLog)
     duplicate_of: int | None = None
     track_id: int = -1
     n_points: int = 0
