@@ -67,3 +67,20 @@ def test_observation_log_reads_back_what_was_appended() -> None:
         pass
     else:
         raise AssertionError("index 7 of 7 observations must raise IndexError")
+
+
+def test_targets_json_streamed_is_byte_identical_to_one_dump(tmp_path: Path) -> None:
+    from pbrcli import RUN_FORMAT_VERSION
+    from pbrcli.io.atomic import write_json
+    from pbrcli.pipeline.run_folder import jsonable, write_targets_json
+
+    records: list[dict[str, Any]] = [
+        {"id": 1, "state": "converged", "centre": np.array([1.0, 2.5, -3.0]), "kld": float("nan"),
+         "observations": [{"t": 1.5, "box": (1.0, 2.0, 3.0, 4.0), "track_id": 3}], "b_cylinder": None,
+         "note": "line\nbreak \"quoted\" é", "nested": {"z": [], "a": {}}},
+        {"id": 2, "state": "deregistered", "centre": [0.1, 0.2, 0.3], "observations": [], "n": np.int64(7)},
+    ]
+    for targets in (records, records[:1], []):
+        write_targets_json(tmp_path / "streamed.json", targets)
+        write_json(tmp_path / "whole.json", {"format_version": RUN_FORMAT_VERSION, "targets": jsonable(targets)})
+        assert (tmp_path / "streamed.json").read_bytes() == (tmp_path / "whole.json").read_bytes()

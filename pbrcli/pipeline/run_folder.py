@@ -186,6 +186,27 @@ def prepare_run_folder(folder: str | Path) -> Path:
     return path
 
 
+def write_targets_json(path: Path, targets: Sequence[Mapping[str, Any]]) -> None:
+    """targets.json, atomically: byte for byte ``write_json(path, {"format_version": V, "targets": jsonable(targets)})``.
+
+    Encoded one target at a time (each target's indented JSON shifted right
+    by the 4 spaces of its nesting), so that neither a JSON-ready copy of
+    every record nor the whole document's text is held at once: with a
+    record per observation, they grew with the log's length.
+    """
+    if not targets:
+        write_json(path, {"format_version": RUN_FORMAT_VERSION, "targets": []})
+        return
+    with atomic_open(path) as fh:
+        fh.write(f'{{\n  "format_version": {json.dumps(RUN_FORMAT_VERSION)},\n  "targets": [\n')
+        last = len(targets) - 1
+        for k, record in enumerate(targets):
+            text = json.dumps(jsonable(record), indent=2, sort_keys=True, allow_nan=False)
+            fh.write("    " + text.replace("\n", "\n    "))  # JSON text has no raw newline inside a value
+            fh.write(",\n" if k < last else "\n")
+        fh.write("  ]\n}\n")
+
+
 class RunWriter:
     """Writes one RUN folder; use as a context manager around a replay.
 
@@ -235,8 +256,7 @@ class RunWriter:
         self.events.close()
         self.poses.finish(self.path / "poses.npy")
         self._stack.close()  # renames events.jsonl; the raw pose file is already gone
-        write_json(self.path / "targets.json",
-                   {"format_version": RUN_FORMAT_VERSION, "targets": jsonable(targets)})
+        write_targets_json(self.path / "targets.json", targets)
         info = dict(jsonable(run_info))
         info["format_version"] = RUN_FORMAT_VERSION
         write_json(self.path / "run.json", info)
