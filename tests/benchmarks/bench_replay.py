@@ -9,7 +9,11 @@ the shipped sample log ``sample_data/granite_dells.bag`` when it exists
 (and any logs named in ``$PBRMAP_BENCH_LOGS``, separated by ``:``).
 Imports are done before the clock starts; wall-clock and CPU time
 (``process_time``, less sensitive to other load on a shared machine) are
-both printed. Prints the figures; asserts
+both printed. With ``$PBRMAP_BENCH_BASELINE`` naming another source tree
+(a folder holding a ``pbrcli`` package, e.g. ``git archive <commit> pbrcli |
+tar -x -C DIR``), every replay is also run with that tree's code, alternating
+with the current one, and the ratio of the two is printed: the side-by-side
+comparison a shared machine needs. Prints the figures; asserts
 nothing about time. Run with ``make bench`` or
 ``python tests/benchmarks/bench_replay.py``.
 """
@@ -29,7 +33,10 @@ SHORT_S = 120.0
 FACTOR = 4
 
 _CHILD = r"""
-import json, resource, sys, time, tracemalloc
+import json, os, resource, sys, time, tracemalloc
+if os.environ.get("PBRMAP_CHILD_TREE"):  # run another tree's pbrcli: put it first, bypass the editable install
+    sys.meta_path[:] = [f for f in sys.meta_path if not getattr(f, "__module__", "").startswith("__editable__")]
+    sys.path.insert(0, os.environ["PBRMAP_CHILD_TREE"])
 import pbrcli.pipeline.source, pbrcli.io.logs, pbrcli.io.messages, pbrcli.io.roles
 import pbrcli.perception.points, pbrcli.perception.sort, pbrcli.motion.supervisor, pbrcli.viz.rerun_recorder
 import rerun, rosbags.highlevel
@@ -50,10 +57,23 @@ print(json.dumps({"elapsed": elapsed, "cpu": cpu, "duration": r.info["end"] - r.
 """
 
 
-def _replay(log: Path, run: Path, record: bool, trace: bool = False) -> dict[str, float]:
+def _replay(log: Path, run: Path, record: bool, trace: bool = False, tree: str = "") -> dict[str, float]:
+    env = dict(os.environ, PBRMAP_CHILD_TREE=tree)
     out = subprocess.run([sys.executable, "-c", _CHILD, str(log), str(run), "1" if record else "0",
-                          "1" if trace else "0"], capture_output=True, text=True, check=True, timeout=1800)
+                          "1" if trace else "0"], capture_output=True, text=True, check=True, timeout=1800, env=env)
     return dict(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+def _row(label: str, r: dict[str, float], traced: dict[str, float], record: bool) -> str:
+    return (f"{label:>9} {r['duration']:>7.0f}s {('yes' if record else 'no'):>6} {r['frames']:>6} "
+            f"{r['elapsed']:>7.2f} {r['duration'] / r['elapsed']:>11.0f} {r['cpu']:>6.2f} "
+            f"{r['duration'] / r['cpu']:>7.0f} {r['maxrss_kb'] / 1024:>9.0f} "
+            f"{r['base_kb'] / 1024:>16.0f} {traced['py_peak_bytes'] / 2**20:>14.1f}")
+
+
+def _median_run(runs: list[dict[str, float]]) -> dict[str, float]:
+    """The run of median CPU time (its wall time, memory and all, so that a row is one real replay)."""
+    return sorted(runs, key=lambda r: r["cpu"])[len(runs) // 2]
 
 
 def _write_logs(folder: Path) -> list[Path]:
@@ -71,8 +91,12 @@ def test_replay_speed_and_memory() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         logs = _write_logs(folder)
-        print(f"\nreplay benchmark (load average {os.getloadavg()[0]:.1f}; 2 cores shared)")
-        print(f"{'log':>8} {'record':>6} {'frames':>6} {'wall s':>7} {'x real time':>11} {'cpu s':>6} "
+        baseline = os.environ.get("PBRMAP_BENCH_BASELINE", "")
+        repeats = 3 if baseline else 1
+        trees = [("current", "")] + ([("baseline", baseline)] if baseline else [])
+        how = f"median CPU of {repeats} alternating runs each; baseline {baseline}" if baseline else "one run"
+        print(f"\nreplay benchmark (load average {os.getloadavg()[0]:.1f}; 2 cores shared; {how})")
+        print(f"{'code':>9} {'log':>8} {'record':>6} {'frames':>6} {'wall s':>7} {'x real time':>11} {'cpu s':>6} "
               f"{'x (cpu)':>7} {'maxrss MB':>9} {'after imports MB':>16} {'python peak MB':>14}")
         if SAMPLE_LOG.is_file():  # the shipped sample log (pbrmap simulate granite_dells), when made
             logs.append(SAMPLE_LOG)
@@ -80,12 +104,18 @@ def test_replay_speed_and_memory() -> None:
         for log in logs:
             _replay(log, folder / "RUN", False)  # warm the page cache: the first read of a log is slower
             for record in (False, True):
-                r = _replay(log, folder / "RUN", record)
-                traced = _replay(log, folder / "RUN", record, trace=True)
-                print(f"{r['duration']:>7.0f}s {('yes' if record else 'no'):>6} {r['frames']:>6} "
-                      f"{r['elapsed']:>7.2f} {r['duration'] / r['elapsed']:>11.0f} {r['cpu']:>6.2f} "
-                      f"{r['duration'] / r['cpu']:>7.0f} {r['maxrss_kb'] / 1024:>9.0f} "
-                      f"{r['base_kb'] / 1024:>16.0f} {traced['py_peak_bytes'] / 2**20:>14.1f}")
+                runs: dict[str, list[dict[str, float]]] = {name: [] for name, _ in trees}
+                for _ in range(repeats):
+                    for name, tree in trees:
+                        runs[name].append(_replay(log, folder / "RUN", record, tree=tree))
+                rows = {name: _median_run(runs[name]) for name, _ in trees}
+                for name, tree in trees:
+                    traced = _replay(log, folder / "RUN", record, trace=True, tree=tree)
+                    print(_row(name, rows[name], traced, record))
+                if baseline:
+                    cur, base = rows["current"], rows["baseline"]
+                    print(f"{'ratio':>9} baseline / current: wall {base['elapsed'] / cur['elapsed']:.2f}x, "
+                          f"cpu {base['cpu'] / cur['cpu']:.2f}x")
 
 
 if __name__ == "__main__":
