@@ -17,6 +17,7 @@ import json
 import shutil
 from collections import Counter
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import faults
@@ -156,15 +157,20 @@ def test_damaged_logs_give_partial_results_or_one_clear_error(
     cases = _ros1_cases(good_runs["ros1"][0].path, tmp_path, rng)
     cases |= _mcap_cases(good_runs["ros2-mcap"][0].path, tmp_path, rng)
     outcomes: list[Outcome] = []
-    for n, (case, logs) in enumerate(cases.items()):
+    def one_case(n: int, case: str, logs: list[Path]) -> list[Outcome]:
         before = faults.snapshot(logs)
         fmt = "ros1" if case.startswith("ros1") else "ros2-mcap"
-        inspect = faults.classify("inspect", case, faults.run_pbrmap(["inspect", *map(str, logs)], TIMEOUT_S))
-        outcomes.append(inspect)
-        outcomes.append(_replay(case, logs, tmp_path / "runs" / f"{n}"))
-        outcomes.append(_reconstruct(case, logs, good_runs[fmt][1], tmp_path / "recon" / f"{n}"))
+        out = [faults.classify("inspect", case, faults.run_pbrmap(["inspect", *map(str, logs)], TIMEOUT_S)),
+               _replay(case, logs, tmp_path / "runs" / f"{n}"),
+               _reconstruct(case, logs, good_runs[fmt][1], tmp_path / "recon" / f"{n}")]
         if faults.snapshot(logs) != before:
-            outcomes[-1].problems.append("the damaged log was changed by a command")
+            out[-1].problems.append("the damaged log was changed by a command")
+        return out
+
+    # Two cases at a time (each in its own folders): the commands are subprocesses, and CI has two cores.
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        for result in pool.map(lambda item: one_case(item[0], *item[1]), enumerate(cases.items())):
+            outcomes += result
 
     table = Counter((o.command, o.kind) for o in outcomes)
     summary = {
@@ -179,6 +185,8 @@ def test_damaged_logs_give_partial_results_or_one_clear_error(
                                                   or "NOT" in ln][:4]
                      for o in outcomes},
         "seconds": round(sum(o.seconds for o in outcomes), 1),
+        "seconds_by_command": {c: round(sum(o.seconds for o in outcomes if o.command == c), 1)
+                               for c in ("inspect", "replay", "reconstruct")},
     }
     report = test_output / "reliability.json"
     doc = json.loads(report.read_text()) if report.is_file() else {}
