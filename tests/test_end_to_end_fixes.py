@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from pbrcli.geometry.camera import CameraModel
@@ -29,3 +31,37 @@ def test_a_frame_with_a_few_valid_pixels_between_open3d_samples_integrates_nothi
     for (c, d), T in zip(frames, poses, strict=True):
         assert tsdf.step(c, d, T) > 0
     assert tsdf.frames == len(frames) and len(tsdf.extract()) > 10000
+
+
+def test_a_contact_seen_on_one_flank_only_gives_no_alpha() -> None:
+    """granite_dells with contact_fraction 0.7: the report gave alpha 0.0 deg (truth 36.5 deg).
+
+    Only one flank of the broad contact was reconstructed, so the centre of
+    mass's plumb point fell outside the seen contact and alpha came out 0 (a
+    rock that would topple). A standing rock's plumb point is inside its
+    contact: the analysis now says the contact was seen only in part.
+    """
+    from test_analysis_sim import SCENARIO, pbr_cloud
+
+    from pbrcli.analysis.fragility import FragilityAnalyzer
+    from pbrcli.sim.scenario import parse_scenario
+    from pbrcli.sim.truth import pbr_truth
+    from pbrcli.sim.world import build_world
+
+    w = build_world(parse_scenario(SCENARIO, Path("fragility_test.toml")))
+    pbr = w.pbrs[0]
+    truth = pbr_truth(pbr, w)
+    cloud = pbr_cloud(pbr, w, np.random.default_rng(0))
+    axis = np.array(truth["b_cylinder"]["centre"][:2])
+    analyser = FragilityAnalyzer(surface="convex_hull")
+    full = analyser.step(cloud, np.random.default_rng(0), axis)
+    assert full.ok and full.plumb_inside  # the whole contact seen: alpha as the truth's
+    # Hide the rock's lowest 10 cm except on the flank beyond x0 (east of the contact's middle).
+    x0 = float(np.quantile(pbr.contact_xy[:, 0], 0.8))
+    near = (cloud[:, 2] > pbr.contact_z + 1e-4) & (cloud[:, 2] < pbr.contact_z + 0.10)
+    rock_xy = np.hypot(*(cloud[:, :2] - pbr.contact_xy.mean(axis=0)).T) < 1.0
+    one_flank = cloud[~(near & rock_xy & (cloud[:, 0] < x0))]
+    part = analyser.step(one_flank, np.random.default_rng(0), axis)
+    assert part.status == "partial_contact", (part.status, part.alpha_deg, part.reason)
+    assert part.alpha is None and part.volume is None
+    assert "reconstructed only in part" in part.reason

@@ -41,7 +41,9 @@ class FragilityResult:
     """The fragility of one PBR; angles in radians, lengths m, mass kg, acceleration m/s^2.
 
     ``status`` is ``"ok"`` or why not (``"too_sparse"``, ``"no_ground"``,
-    ``"no_base"``, ``"no_volume"``); ``reason`` says it in words. ``labels``
+    ``"no_base"``, ``"no_volume"``, ``"partial_contact"``: the centre of mass's plumb
+    point falls outside the contact seen, which a standing rock's cannot);
+    ``reason`` says it in words. ``labels``
     (N,) int8 classifies the finite input points (0 other, 1 ground,
     2 pedestal, 3 rock, 4 contact) and ``points`` are those points.
     ``direction`` is where the rock tips to (rad from east, counter-clockwise).
@@ -184,6 +186,14 @@ class FragilityAnalyzer:
         if com[2] <= z0:
             return replace(base, status="no_volume", reason="the centre of mass is not above the contact")
         tip = min_tipping_angle(contact_xy, com, z0)
+        if not tip.plumb_inside:
+            # A rock that stands has its centre of mass plumb over its contact: a plumb point
+            # outside the seen contact means the contact was seen only in part (one flank), and
+            # its alpha of 0 would be made up.
+            return replace(base, status="partial_contact", reason=(
+                f"the centre of mass's plumb point lies outside the reconstructed contact "
+                f"({len(contact_xy)} points): a standing rock's lies inside its contact, so the contact "
+                f"was reconstructed only in part"))
         theta, alpha_theta = alpha_by_direction(tip, com, z0, self.n_directions)
         x, y = outline[:, 0], outline[:, 1]
         area = 0.5 * float(np.abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
