@@ -76,3 +76,20 @@ def test_update_is_noise_projection_weights_resampling() -> None:
     expected = noisy[:, systematic_resample(w, rng)].T
     np.testing.assert_allclose(new, expected, rtol=0, atol=1e-12)
     assert not front[:40].any()
+
+
+def test_count_inside_equals_counting_projected_pixels() -> None:
+    from pbrcli.perception.particles import count_inside, project
+
+    rng = np.random.default_rng(12)
+    T_w_c = np.eye(4)
+    T_w_c[:3, 3] = [0.3, -0.5, -1.0]
+    pts = np.column_stack([rng.uniform(-6, 6, 3000), rng.uniform(-5, 5, 3000), rng.uniform(-4, 20, 3000)])
+    boxes = np.array([[100.0, 80.0, 300.0, 260.0], [0.0, 0.0, 639.0, 479.0], [320.0, 240.0, 330.0, 250.0]])
+    T_c_w = invert(T_w_c)
+    uv, front = project(T_c_w, CAM, pts)
+    expected = [int(((uv[:, 0] >= x0) & (uv[:, 0] <= x1) & (uv[:, 1] >= y0) & (uv[:, 1] <= y1) & front).sum())
+                for x0, y0, x1, y1 in boxes]
+    assert (~front).sum() > 100 and min(expected) > 0
+    np.testing.assert_array_equal(count_inside(T_c_w, CAM, np.asfortranarray(pts), boxes), expected)
+    assert count_inside(T_c_w, CAM, pts, np.empty((0, 4))).shape == (0,)
