@@ -246,3 +246,14 @@ def test_same_scenario_and_seed_give_the_same_closed_loop_log(tmp_path: Path) ->
     assert len(logged) == len(true)
     off = np.linalg.norm(logged - true[:, 1:4], axis=1)
     assert 0.01 < off.mean() < 1.5
+
+
+@pytest.mark.slow
+def test_a_ros2_mcap_closed_loop_log_replays_to_the_same_decisions(tmp_path: Path) -> None:
+    # CDR round trip and vision_msgs boxes (float centre and size, not darknet's integer corners)
+    log = tmp_path / "gd"
+    main(["simulate", "granite_dells", "-o", str(log), "--format", "ros2-mcap", "--closed-loop", "-q"])
+    main(["replay", str(log), "-o", str(tmp_path / "RUN"), "--no-recording", "-q"])
+    decided = _lines(tmp_path / "gd.decisions.jsonl", ("motion",))
+    assert [d["to"] for d in decided] == ["estimation", "mapping", "search"]
+    assert _lines(tmp_path / "RUN" / "events.jsonl", ("motion",)) == decided

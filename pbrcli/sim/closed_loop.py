@@ -302,8 +302,7 @@ def run_closed_loop(sc: Scenario, cfg: Config, log_path: str | Path, truth_path:
             if progress is not None and i % 300 == 0:
                 progress(t - T0, max(expected, t - T0))
             i += 1
-        counts_replay = replay.finish()
-    del counts_replay
+        replay.finish()  # releases held detections; nothing after the last tick can be flown
     duration = float(true_poses[-1][0] - T0)
     motion_events = [dict(e) for e in sink.events if e.get("kind") == "motion"]
     decisions_path = log_path.with_name(log_path.name.split(".")[0] + ".decisions.jsonl")
