@@ -13,7 +13,10 @@ from pbrcli.config import Config
 from pbrcli.pipeline.run_folder import load_run
 from pbrcli.pipeline.source import replay_log
 
-# a small world, like the simulator's own tests: one PBR, one distractor boulder
+# a small world, like the simulator's own tests: one PBR, one distractor boulder. The rock is 2 m:
+# the converged rule (KLD < 0.01 for three keyframe updates) is the authors', and the KLD that
+# the 0.1 m update noise alone causes grows as the cloud shrinks (about 0.009 for a cloud of 0.3 m
+# standard deviation), so a 1.2 m rock converges on some seeds only (1 of 5 measured, 5 of 5 at 2 m).
 TINY = """
 name = "tiny-replay"
 seed = 5
@@ -32,7 +35,7 @@ search_rate_hz = 0.1
 altitude = 8.0
 [[pbr]]
 position = [1.5, 0.5]
-size = 1.2
+size = 2.0
 pedestal_height = 0.6
 [[distractor]]
 position = [-3.5, 2.5]
