@@ -13,7 +13,7 @@ cloud (georeferenced) and after a rigid fit that separates shape from
 placement; the report's alpha against the true one (issue 7).
 
 Where an aim of the issues is not reached the test asserts the achieved
-level with a margin and says so (docs/reconstruction.md, "End to end").
+level with a margin and says so (docs/end-to-end.md).
 """
 
 from __future__ import annotations
@@ -165,7 +165,7 @@ def test_report_alpha_is_within_3_degrees_or_refused_with_the_reason(chain: Chai
 
 
 @pytest.mark.xfail(strict=True, reason="the simulated mapping flight does not see the rock's base "
-                   "(docs/reconstruction.md, End to end): no alpha is reported")
+                   "(docs/end-to-end.md): no alpha is reported")
 def test_report_gives_alpha_within_3_degrees_for_every_pbr(chain: Chain) -> None:
     """Issue 7's done-when, not yet reached on simulated logs; strict, so it will say when it is."""
     rows = {r["id"]: r for r in chain.fragility["pbrs"]}
