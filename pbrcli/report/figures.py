@@ -58,7 +58,7 @@ def state_colour(state: str) -> str:
 
 def site_map(poses: FloatArray, targets: Sequence[tuple[int, FloatArray, str]],
              lonlat_per_metre: tuple[float, float, float, float] | None = None) -> str:
-    """Plan view: the flight trace (poses (N, 8)), the area flown, every target with id and state.
+    """Plan view: the flight trace (poses (N, 8)), the area flown, every target coloured by state (ids on all but the deregistered).
 
     ``lonlat_per_metre`` = (lon0, dlon/dx, lat0, dlat/dy) adds longitude and
     latitude axes (a local linear map, exact to millimetres over a survey).
@@ -74,15 +74,20 @@ def site_map(poses: FloatArray, targets: Sequence[tuple[int, FloatArray, str]],
         ax.plot(*xy[0], marker="o", color=INK, ms=5, zorder=3, ls="none", label="start")
         ax.plot(*xy[-1], marker="s", color=INK, ms=5, zorder=3, ls="none", label="end")
     seen: set[str] = set()
-    for tid, centre, state in targets:
+    # Deregistered targets first, small and unlabelled: a survey leaves dozens of them around
+    # each PBR (born on passes that carried the rock out of view), and their ids buried the PBRs'.
+    for tid, centre, state in sorted(targets, key=lambda t: t[2] != "deregistered"):
         if not np.all(np.isfinite(centre[:2])):
             continue
         label = state if state not in seen else None
         seen.add(state)
-        ax.scatter([centre[0]], [centre[1]], s=70, color=state_colour(state), edgecolor="white", lw=1.0,
-                   zorder=4, label=label)
-        ax.annotate(str(tid), (centre[0], centre[1]), xytext=(5, 5), textcoords="offset points",
-                    fontsize=9, fontweight="bold", color=INK, zorder=5)
+        dropped = state == "deregistered"
+        ax.scatter([centre[0]], [centre[1]], s=25 if dropped else 70, color=state_colour(state),
+                   edgecolor="white", lw=0.6 if dropped else 1.0, alpha=0.7 if dropped else 1.0,
+                   zorder=3.5 if dropped else 4, label=label)
+        if not dropped:
+            ax.annotate(str(tid), (centre[0], centre[1]), xytext=(5, 5), textcoords="offset points",
+                        fontsize=9, fontweight="bold", color=INK, zorder=5)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("east (m)", fontsize=9)
     ax.set_ylabel("north (m)", fontsize=9)
