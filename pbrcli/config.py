@@ -101,8 +101,9 @@ class PointsConfig:
                     "(authors: 3.0 Granite Dells, 2.65 Blender world)", -100.0, 100.0, "nats")
     kld_threshold: float = _p(0.01, "converged once KLD stays below this ...", 0.0, 100.0, "nats", lo_open=True)
     n_kld: int = _p(3, "... for this many consecutive keyframe updates while converging", 1, 1000)
-    t_pts_missing: int = _p(10, "T_pts_missing: tracking iterations without update before a non-converged "
-                            "target is deregistered", 1, 100000)
+    t_pts_missing: int = _p(50, "T_pts_missing: tracking iterations without update before a non-converged "
+                            "target is deregistered. The authors' 10 iterations of their 2 Hz timer are 5 s; at a "
+                            "10 Hz detector 5 s are 50 iterations (10 would drop a target 1 s out of view)", 1, 100000)
     timer_hz: float = _p(2.0, "rate of the tracking-iteration timer when no detection message comes", 0.0, 1000.0, "Hz", lo_open=True)
     min_updates_for_state_change: int = _p(6, "updates a target needs before it may change state", 0, 100000)
     duplicate_radius: float = _p(1.0, "a converged target within this of a mapped one is not mapped again", 0.0, 1000.0, "m")

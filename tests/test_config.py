@@ -15,7 +15,8 @@ def test_defaults_are_the_authors_values() -> None:
     assert cfg.points.noise_std == 0.1
     assert (cfg.points.w1, cfg.points.w2) == (0.2, 0.8)
     assert cfg.points.h_c == 3.0 and cfg.points.kld_threshold == 0.01 and cfg.points.n_kld == 3
-    assert cfg.points.t_pts_missing == 10 and cfg.points.timer_hz == 2.0
+    # T_pts_missing: the authors' 10 iterations of a 2 Hz timer (5 s), as iterations of a 10 Hz detector.
+    assert cfg.points.t_pts_missing == 50 and cfg.points.timer_hz == 2.0
     assert cfg.sort.iou_threshold == 0.3
     assert cfg.motion.r_m == 1.5 and cfg.motion.beta_deg == 40.0 and cfg.motion.waypoints_per_circle == 15
     assert cfg.reconstruction.compact_voxel == 0.05
