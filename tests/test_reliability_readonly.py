@@ -87,3 +87,17 @@ def test_every_command_leaves_the_log_untouched_and_writes_only_its_output(
     step(["replay", str(log), "-o", str(run), "-q", "--no-recording"], run)  # replacing a RUN
     assert not any(tmp.iterdir()), f"temporary files left in TMPDIR: {list(tmp.iterdir())[:5]}"
 
+
+@pytest.mark.parametrize("entry", ["report", "points", "plans", "reconstructions", "evaluation"])
+def test_replay_never_deletes_a_folder_of_the_users_that_looks_like_part_of_a_run(tmp_path: Path,
+                                                                                  entry: str) -> None:
+    """-o naming a folder that holds only, say, a ``report/`` of the user's is refused, nothing deleted."""
+    from pbrcli.errors import OutputError
+    from pbrcli.pipeline.run_folder import prepare_run_folder
+
+    folder = tmp_path / "mine"
+    (folder / entry).mkdir(parents=True)
+    (folder / entry / "thesis.txt").write_text("not pbrmap's")
+    with pytest.raises(OutputError, match="not a RUN folder"):
+        prepare_run_folder(folder)
+    assert (folder / entry / "thesis.txt").read_text() == "not pbrmap's"

@@ -169,6 +169,12 @@ def prepare_run_folder(folder: str | Path) -> Path:
         if foreign:
             raise OutputError(f"folder is not empty and is not a RUN folder (it holds {foreign[0]!r}); "
                               "choose another -o", path)
+        # Only RUN names is not enough: a folder of the user's holding just a report/ or points/
+        # would be emptied. A RUN has run.json; an interrupted replay has left its config.toml
+        # (written first) or pbrmap's temporary files.
+        if names and not ({"run.json", "config.toml"} & set(names) or any(_is_temporary(n) for n in names)):
+            raise OutputError(f"folder is not empty and is not a RUN folder (it holds {sorted(names)[0]!r} "
+                              "but no run.json or config.toml); choose another -o", path)
         try:
             (path / "run.json").unlink(missing_ok=True)  # first: an interrupted replay must not look complete
             for name in names:
@@ -305,6 +311,8 @@ class RunFolder:
                             raise RunFolderError(f"line {n} is not JSON (damaged file)", p) from None
         except FileNotFoundError:
             raise RunFolderError("missing (the RUN folder is incomplete)", p) from None
+        except UnicodeDecodeError:
+            raise RunFolderError("not UTF-8 text (damaged file)", p) from None
 
     def poses(self) -> NDArray[np.float64]:
         """poses.npy: (N, 8) float64 rows t, x, y, z, qx, qy, qz, qw."""
