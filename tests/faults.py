@@ -428,11 +428,12 @@ def sim_log(root: Path, fmt: str) -> SimLog:
 
 
 def run_and_signal(args: Sequence[str], delay_s: float, sig: int, timeout: float = 120.0,
-                   env: dict[str, str] | None = None) -> tuple[int | None, str, str, bool]:
+                   env: dict[str, str] | None = None, group: bool = True) -> tuple[int | None, str, str, bool]:
     """Start ``pbrmap ARGS``, send ``sig`` to its process group after ``delay_s`` seconds.
 
     The group, as a terminal's Ctrl-C does: worker processes get the signal
-    too. Returns (exit status or None on a hang, stdout, stderr, whether the
+    too (``group=False``: the pbrmap process alone, as ``kill -INT PID``
+    does). Returns (exit status or None on a hang, stdout, stderr, whether the
     signal was sent before the command ended by itself).
     """
     full_env = dict(os.environ, **(env or {}))
@@ -443,7 +444,10 @@ def run_and_signal(args: Sequence[str], delay_s: float, sig: int, timeout: float
     try:
         proc.wait(timeout=delay_s)
     except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, sig)
+        if group:
+            os.killpg(proc.pid, sig)
+        else:
+            os.kill(proc.pid, sig)
         sent = True
     try:
         out, err = proc.communicate(timeout=timeout)
@@ -452,7 +456,7 @@ def run_and_signal(args: Sequence[str], delay_s: float, sig: int, timeout: float
         os.killpg(proc.pid, signal.SIGKILL)
         out, err = proc.communicate()
         code = None
-    if sig == signal.SIGKILL:
+    if sig == signal.SIGKILL or not group:
         # orphaned workers of a killed parent must not outlive the test
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)

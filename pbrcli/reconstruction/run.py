@@ -13,11 +13,12 @@ targets.json and adds the ``target_state`` event to events.jsonl.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import os
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -161,11 +162,15 @@ def run_jobs(jobs: Sequence[TargetJob], n_jobs: int, progress: bool) -> list[dic
                 try:
                     with ProcessPoolExecutor(max_workers=min(n_jobs, len(jobs)), mp_context=ctx) as pool:
                         futures = {pool.submit(_worker, job, queue): job for job in jobs}
-                        for fut in as_completed(futures):
-                            tid = futures[fut].target_id
-                            reports[tid] = fut.result()
-                            stop_status = str(reports[tid]["status"])
-                            queue.put((tid, stop_status, 1, 1))
+                        try:
+                            for fut in as_completed(futures):
+                                tid = futures[fut].target_id
+                                reports[tid] = fut.result()
+                                stop_status = str(reports[tid]["status"])
+                                queue.put((tid, stop_status, 1, 1))
+                        except BaseException:
+                            _stop_workers(pool, futures)
+                            raise
                 finally:
                     stop.set()
                     th.join()
@@ -174,6 +179,21 @@ def run_jobs(jobs: Sequence[TargetJob], n_jobs: int, progress: bool) -> list[dic
     finally:
         bars.close()
     return [reports[j.target_id] for j in jobs]
+
+
+def _stop_workers(pool: ProcessPoolExecutor, futures: Mapping[Any, Any]) -> None:
+    """Ctrl-C (or a failure) in the parent: stop the workers now rather than wait for every target.
+
+    A Ctrl-C at a terminal reaches the workers too; a SIGINT or SIGTERM sent to
+    the parent alone would otherwise leave the pool's shutdown waiting for
+    each worker to finish its target. SIGTERM lets a worker's atomic writes
+    remove their temporary files.
+    """
+    for fut in futures:
+        fut.cancel()
+    for proc in list(getattr(pool, "_processes", {}).values()):  # no public API to stop running workers
+        with contextlib.suppress(Exception):
+            proc.terminate()
 
 
 def _replace_events(run_path: Path, new_events: list[dict[str, Any]]) -> None:
@@ -191,9 +211,18 @@ def _replace_events(run_path: Path, new_events: list[dict[str, Any]]) -> None:
 
 
 def update_run(run: RunFolder, reports: Sequence[dict[str, Any]]) -> None:
-    """Mark reconstructed targets mapped, with the compact cloud as their points (RUN files, atomically)."""
+    """Mark reconstructed targets mapped, with the compact cloud as their points (RUN files, atomically).
+
+    Idempotent, so that a run stopped between a target's clouds and this
+    update (full disk, Ctrl-C, kill) is completed by the next one, which
+    passes the reports of complete reconstructions again: a target gets its
+    ``target_state`` event once, and events.jsonl is written before
+    targets.json (a target mapped in targets.json has its event).
+    """
     events: list[dict[str, Any]] = []
     by_id = {int(t["id"]): t for t in run.targets}
+    logged = {int(e["id"]) for e in run.events()
+              if e.get("kind") == "target_state" and e.get("to") == "mapped" and "id" in e}
     changed = False
     for rep in reports:
         if rep.get("status") != "ok":
@@ -210,14 +239,15 @@ def update_run(run: RunFolder, reports: Sequence[dict[str, Any]]) -> None:
         if target.get("state") != "mapped":
             stamps = rep.get("frame_stamps") or [target.get("last_update_t") or 0.0]
             t = float(stamps[-1])
-            events.append({"t": t, "kind": "target_state", "id": tid, "from": target.get("state"),
-                           "to": "mapped", "reason": "reconstructed"})
+            if tid not in logged:
+                events.append({"t": t, "kind": "target_state", "id": tid, "from": target.get("state"),
+                               "to": "mapped", "reason": "reconstructed"})
             target.setdefault("states", []).append({"t": t, "state": "mapped"})
             target["state"] = "mapped"
-    if changed:
-        write_json(run.path / "targets.json", {"format_version": RUN_FORMAT_VERSION, "targets": jsonable(run.targets)})
     if events:
         _replace_events(run.path, events)
+    if changed:
+        write_json(run.path / "targets.json", {"format_version": RUN_FORMAT_VERSION, "targets": jsonable(run.targets)})
 
 
 def reconstruct_run(run_path: str | Path, cfg: Config, method: str | None = None, n_jobs: int | None = None,
@@ -225,17 +255,20 @@ def reconstruct_run(run_path: str | Path, cfg: Config, method: str | None = None
                     echo: Callable[[str], None] | None = None) -> list[Outcome]:
     """Reconstruct the targets of a RUN; one :class:`Outcome` per target considered."""
     run = load_run(run_path)
+    run.poses()  # a missing or damaged poses.npy: one RunFolderError here, not an error in every worker
     chosen = method or cfg.reconstruction.method
     jobs = build_jobs(run, cfg, chosen, ids)
-    todo, outcomes = [], {}
+    todo, outcomes, done = [], {}, []
     for job in jobs:
         if not force and is_complete(job.out_dir):
             outcomes[job.target_id] = Outcome(job.target_id, "skipped", "already reconstructed (use --force)")
+            # an earlier run may have stopped before it updated the RUN: update_run completes it
+            done.append(json.loads((job.out_dir / "reconstruction.json").read_text(encoding="utf-8")))
         else:
             todo.append(job)
     n = n_jobs if n_jobs is not None else (os.cpu_count() or 1)
     reports = run_jobs(todo, n, progress)
-    update_run(run, reports)
+    update_run(run, done + list(reports))
     for job, rep in zip(todo, reports, strict=True):
         outcomes[job.target_id] = _outcome(job, rep)
     return [outcomes[j.target_id] for j in jobs]
