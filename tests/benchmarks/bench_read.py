@@ -59,6 +59,15 @@ def plain_read(path: Path) -> int:
     return n
 
 
+def decode_read(path: Path) -> int:
+    """Stream and deserialize every message (what the issue measures); returns the message count."""
+    n = 0
+    with open_log(path) as log:
+        for m in log.messages():
+            n += m.decode() is not None
+    return n
+
+
 def full_read(path: Path) -> int:
     """Stream, deserialize and convert every image; returns the number of images."""
     n = 0
@@ -91,16 +100,17 @@ def run(frames: int = 300, repeats: int = 5) -> list[dict[str, float | str]]:
             mb = sum(f.stat().st_size for f in files_of(path)) / 1e6
             plain_read(path)  # warm the page cache
             assert full_read(path) == 2 * frames
-            best = {"plain": [float("inf")] * 2, "full": [float("inf")] * 2}
+            best = {"plain": [float("inf")] * 2, "decode": [float("inf")] * 2, "full": [float("inf")] * 2}
             for _ in range(repeats):
-                for key, fn in (("plain", plain_read), ("full", full_read)):
+                for key, fn in (("plain", plain_read), ("decode", decode_read), ("full", full_read)):
                     best[key] = [min(x, y) for x, y in zip(best[key], timed(fn, path), strict=True)]
-            (pw, pc), (fw, fc) = best["plain"], best["full"]
+            (pw, pc), (dw, dc), (fw, fc) = best["plain"], best["decode"], best["full"]
             rows.append({"format": fmt, "MB": mb, "plain_wall": mb / pw, "full_wall": mb / fw, "ratio_wall": pw / fw,
+                         "decode_wall": mb / dw, "ratio_decode_wall": pw / dw,
                          "plain_cpu": mb / pc, "full_cpu": mb / fc, "ratio_cpu": pc / fc})
-            print(f"{fmt:<13} {mb:6.1f} MB | wall: plain {mb / pw:6.0f} MB/s, full {mb / fw:6.0f} MB/s, "
-                  f"ratio {pw / fw:5.1%} | CPU: plain {mb / pc:6.0f} MB/s, full {mb / fc:6.0f} MB/s, "
-                  f"ratio {pc / fc:5.1%}")
+            print(f"{fmt:<13} {mb:6.1f} MB | wall: plain {mb / pw:6.0f} MB/s, read+deserialize {mb / dw:6.0f} MB/s "
+                  f"({pw / dw:5.1%}), + convert to numpy {mb / fw:6.0f} MB/s ({pw / fw:5.1%}) | CPU ratios "
+                  f"{pc / dc:5.1%} / {pc / fc:5.1%}")
             for f in files_of(path):
                 f.unlink()
     return rows
@@ -109,7 +119,7 @@ def run(frames: int = 300, repeats: int = 5) -> list[dict[str, float | str]]:
 def test_bench_read() -> None:
     frames = int(os.environ.get("PBRMAP_BENCH_FRAMES", "300"))
     print(f"\nlog reading: {frames} rgb8 + {frames} 16UC1 frames of {W}x{H}, best of 5, warm cache; "
-          "full = open_log + messages + decode + to_image")
+          "read+deserialize = open_log + messages + decode; + convert = ... + to_image")
     run(frames)
 
 
