@@ -38,7 +38,8 @@ def _check_interrupted(code: int | None, err: str, sent: bool, sig: int, folder:
     assert code is not None, "hang after the signal"
     assert "Traceback" not in err, err[-2000:]
     assert not faults.unparsable(folder), faults.unparsable(folder)
-    if not sent:
+    if not sent or (code in (0, 1) and "pbrmap: interrupted" not in err):
+        # ended by itself (the signal, if sent, came as it exited)
         assert code in (0, 1), err
         return "finished"
     if (sig == signal.SIGINT and code == -signal.SIGINT and not err.strip()
@@ -71,13 +72,13 @@ def _same_run(a: Path, b: Path) -> None:
 def test_replay_killed_and_rerun_gives_the_same_run(sim: faults.SimLog, tmp_path: Path,
                                                      test_output: Path) -> None:
     ref = tmp_path / "ref"
-    code, out, err, _ = faults.run_pbrmap(["replay", str(sim.path), "-o", str(ref), "-q"])
+    code, out, err, took = faults.run_pbrmap(["replay", str(sim.path), "-o", str(ref), "-q"])
     assert code == 0, err
     rng = np.random.default_rng(130)
     seen = {"interrupted": 0, "finished": 0, "before start": 0}
     for k, sig in enumerate([signal.SIGINT, signal.SIGKILL] * 2):
         run = tmp_path / f"run{k}"
-        delay = float(rng.uniform(1.2, 3.2))
+        delay = float(rng.uniform(0.4, 0.9)) * took  # moments within the command's own run time
         code, _, err, sent = faults.run_and_signal(["replay", str(sim.path), "-o", str(run), "-q"], delay, sig)
         seen[_check_interrupted(code, err, sent, sig, run, marker=run)] += 1
         if sent and (run / "run.json").exists():
@@ -101,7 +102,7 @@ def test_reconstruct_killed_and_rerun_gives_the_same_points(sim: faults.SimLog, 
     args = ["-q", "-j", "2", *faults.FAST_RECONSTRUCTION]
     ref = tmp_path / "ref"
     shutil.copytree(base, ref)
-    code, out, err, _ = faults.run_pbrmap(["reconstruct", str(ref), *args], 300)
+    code, out, err, took = faults.run_pbrmap(["reconstruct", str(ref), *args], 300)
     assert code in (0, 1), err
     ref_out = out
     rng = np.random.default_rng(131)
@@ -109,7 +110,7 @@ def test_reconstruct_killed_and_rerun_gives_the_same_points(sim: faults.SimLog, 
     for k, sig in enumerate([signal.SIGINT, signal.SIGKILL, signal.SIGINT, signal.SIGKILL]):
         run = tmp_path / f"run{k}"
         shutil.copytree(base, run)
-        delay = float(rng.uniform(2.0, 9.0))
+        delay = float(rng.uniform(0.3, 0.9)) * took
         code, _, err, sent = faults.run_and_signal(["reconstruct", str(run), *args], delay, sig)
         seen[_check_interrupted(code, err, sent, sig, run, marker=run / "reconstructions")] += 1
         code, out, err, _ = faults.run_pbrmap(["reconstruct", str(run), *args], 300)
@@ -135,14 +136,17 @@ def test_ctrl_c_in_other_commands_is_one_line_and_130(sim: faults.SimLog, tmp_pa
         out = tmp_path / "out"
         out.mkdir()
         args = ["simulate", str(sim.truth.parent / "tiny.toml"), "-o", str(out / "again.bag"), "-q"]
-        delay = 3.0
+        ref_args = [*args[:3], str(tmp_path / "ref.bag"), "-q"]
     else:
         out = tmp_path / "RUN"
         replay_log([sim.path], out, Config(), record=False)
         faults.mark_converged(out, sim.truth)
+        shutil.copytree(out, tmp_path / "ref")
         args = ["report", str(out), "-q"]
-        delay = 1.8
-    code, _, err, sent = faults.run_and_signal(args, delay, signal.SIGINT)
+        ref_args = ["report", str(tmp_path / "ref"), "-q"]
+    code, _, err, took = faults.run_pbrmap(ref_args, 300)  # how long it takes here, uninterrupted
+    assert code == 0, err
+    code, _, err, sent = faults.run_and_signal(args, 0.6 * took, signal.SIGINT)
     assert sent, "the command ended before the signal: make the delay shorter"
     _check_interrupted(code, err, sent, signal.SIGINT, out)
     if command == "simulate":
