@@ -110,7 +110,7 @@ def test_reconstruct_killed_and_rerun_gives_the_same_points(sim: faults.SimLog, 
     for k, sig in enumerate([signal.SIGINT, signal.SIGKILL, signal.SIGINT, signal.SIGKILL]):
         run = tmp_path / f"run{k}"
         shutil.copytree(base, run)
-        delay = float(rng.uniform(0.3, 0.9)) * took
+        delay = float(rng.uniform(0.2, 0.7)) * took
         code, _, err, sent = faults.run_and_signal(["reconstruct", str(run), *args], delay, sig)
         seen[_check_interrupted(code, err, sent, sig, run, marker=run / "reconstructions")] += 1
         code, out, err, _ = faults.run_pbrmap(["reconstruct", str(run), *args], 300)
