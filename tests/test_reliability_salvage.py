@@ -62,12 +62,17 @@ def test_a_truncated_log_reads_up_to_the_damage(flights: dict[str, Path], tmp_pa
     recs = faults.records_of(storage)
     chunks = [r for r in recs if r.kind == "chunk"]
     assert len(chunks) == 3
-    if where == "mid chunk 1" and name.endswith(("bz2", "lz4", "zstd")):
-        pytest.skip("a compressed chunk cut in the middle does not decompress: nothing before it to read")
     cut = {"mid chunk 1": chunks[0].middle, "mid chunk 2": chunks[1].middle, "mid chunk 3": chunks[2].middle,
            "after the data": (chunks[2].end + storage.stat().st_size) // 2}[where]
     faults.write_truncated(storage, storage.with_suffix(".cut"), cut)
     storage.with_suffix(".cut").replace(storage)
+    if where == "mid chunk 1" and name.endswith(("bz2", "lz4", "zstd")):
+        # A compressed chunk cut in the middle does not decompress and nothing comes before it:
+        # the promise then is one clear error naming the log, not an empty result.
+        with pytest.raises(LogError) as err:
+            _all(log)
+        assert "\n" not in str(err.value) and str(log.name) in str(err.value)
+        return
     got, warned = _all(log)
     # Only the original's messages (bytes and times exact), in log time order.
     assert 0 < len(got) <= len(full)
