@@ -79,10 +79,21 @@ def test_sigint_to_reconstruct_alone_stops_its_workers_too(tmp_path: Path,
     run = tmp_path / "RUN"
     replay_log([sim.path], run, Config(), record=False)
     faults.mark_converged(run, sim.truth, distractor=True)
-    args = ["reconstruct", str(run), "-q", "-j", "2", "--set", "reconstruction.refine_poses=false"]
+    # A fixed delay missed fast machines (an idle CI machine finished before 6 s): signal at a
+    # share of this machine's own uninterrupted run time, measured on a copy of the RUN.
+    import shutil
+
+    probe = tmp_path / "probe"
+    shutil.copytree(run, probe)
+    flags = ["-q", "-j", "2", "--set", "reconstruction.refine_poses=false"]
+    t_start = time.time()
+    code, _, err, _ = faults.run_and_signal(["reconstruct", str(probe), *flags], 600.0, signal.SIGINT)
+    assert code == 0, err[-800:]
+    delay = max(0.45 * (time.time() - t_start), 1.5)
     t0 = time.time()
-    code, _, err, sent = faults.run_and_signal(args, 6.0, signal.SIGINT, group=False)
-    signalled = t0 + 6.0
+    code, _, err, sent = faults.run_and_signal(["reconstruct", str(run), *flags], delay, signal.SIGINT,
+                                               group=False)
+    signalled = t0 + delay
     assert sent, "reconstruct ended before the signal"
     assert code == 130 and err.strip().splitlines()[-1] == "pbrmap: interrupted", err[-800:]
     late = [str(p) for p in run.rglob("reconstruction.json")
