@@ -144,8 +144,14 @@ def test_ctrl_c_in_other_commands_is_one_line_and_130(sim: faults.SimLog, tmp_pa
         shutil.copytree(out, tmp_path / "ref")
         args = ["report", str(out), "-q"]
         ref_args = ["report", str(tmp_path / "ref"), "-q"]
-    code, _, err, took = faults.run_pbrmap(ref_args, 300)  # how long it takes here, uninterrupted
-    assert code == 0, err
+    # How long it takes here, uninterrupted: the faster of two runs, since a first run also pays for
+    # one-off caches (matplotlib builds its font cache in a fresh environment) that the signalled run
+    # does not, and a delay from that would land after the command had ended.
+    took = float("inf")
+    for _ in range(2):
+        code, _, err, t = faults.run_pbrmap(ref_args, 300)
+        assert code == 0, err
+        took = min(took, t)
     code, _, err, sent = faults.run_and_signal(args, 0.6 * took, signal.SIGINT)
     assert sent, "the command ended before the signal: make the delay shorter"
     _check_interrupted(code, err, sent, signal.SIGINT, out)
