@@ -160,8 +160,7 @@ def run_jobs(jobs: Sequence[TargetJob], n_jobs: int, progress: bool) -> list[dic
                 th = threading.Thread(target=pump, daemon=True)
                 th.start()
                 try:
-                    with ProcessPoolExecutor(max_workers=min(n_jobs, len(jobs)), mp_context=ctx,
-                                             initializer=_worker_signals) as pool:
+                    with ProcessPoolExecutor(max_workers=min(n_jobs, len(jobs)), mp_context=ctx) as pool:
                         futures = {pool.submit(_worker, job, queue): job for job in jobs}
                         try:
                             for fut in as_completed(futures):
@@ -182,18 +181,6 @@ def run_jobs(jobs: Sequence[TargetJob], n_jobs: int, progress: bool) -> list[dic
     return [reports[j.target_id] for j in jobs]
 
 
-def _worker_signals() -> None:
-    """In each worker: SIGTERM raises KeyboardInterrupt, so that a worker stopped mid-write runs its
-    atomic writes' clean-up (a spawned worker does not import pbrcli.cli, which does this for the
-    main process, and SIGTERM's default action would leave the temporary file behind)."""
-    import signal
-
-    def _raise(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, _raise)
-
-
 def _stop_workers(pool: ProcessPoolExecutor, futures: Mapping[Any, Any]) -> None:
     """Ctrl-C (or a failure) in the parent: stop the workers now rather than wait for every target.
 
@@ -204,13 +191,9 @@ def _stop_workers(pool: ProcessPoolExecutor, futures: Mapping[Any, Any]) -> None
     """
     for fut in futures:
         fut.cancel()
-    procs = list(getattr(pool, "_processes", {}).values())  # no public API to stop running workers
-    for proc in procs:
+    for proc in list(getattr(pool, "_processes", {}).values()):  # no public API to stop running workers
         with contextlib.suppress(Exception):
             proc.terminate()
-    for proc in procs:  # let each finish removing its temporary files before the parent exits
-        with contextlib.suppress(Exception):
-            proc.join(timeout=10.0)
 
 
 def _replace_events(run_path: Path, new_events: list[dict[str, Any]]) -> None:
