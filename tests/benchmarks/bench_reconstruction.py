@@ -107,8 +107,14 @@ def _child(task: str) -> dict[str, float]:
 
 
 def _run(task: str) -> dict[str, float]:
-    with mp.get_context("spawn").Pool(1) as pool:
+    pool = mp.get_context("spawn").Pool(1)
+    try:
         return pool.apply(_child, (task,))
+    finally:
+        # close + join, not the context manager's terminate: pycolmap's failure handler
+        # prints a stack trace when its process is sent SIGTERM.
+        pool.close()
+        pool.join()
 
 
 def test_integration_fps_vs_bare_open3d() -> None:

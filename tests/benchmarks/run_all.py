@@ -25,7 +25,8 @@ REPO = HERE.parents[1]
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
 _NOISE = re.compile(r"^(=+|-+|\.+|platform |rootdir|configfile|plugins|collected|cachedir|benchmark:|"
                     r"tests/benchmarks/|PASSED|SKIPPED|FAILED|\d+ (passed|failed|skipped)|.*warnings? summary|"
-                    r"\s*/.*Warning|\s+@pytest|\s+warnings\.warn|-- Docs)")
+                    r"\s*/.*Warning|\s+@pytest|\s+warnings\.warn|-- Docs|"
+                    r"[IWE]\d{8} [\d:.]+ +\d+ \S+:\d+\])")  # the last: glog lines of pycolmap
 
 
 def machine() -> str:
