@@ -99,7 +99,7 @@ def test_sigint_to_reconstruct_alone_stops_its_workers_too(tmp_path: Path,
     late = [str(p) for p in run.rglob("reconstruction.json")
             if p.stat().st_mtime > signalled + 1.0 and json.loads(p.read_text()).get("status") == "ok"]
     assert not late, f"workers went on after Ctrl-C and finished: {late}"
-    # Every final file a later command reads is whole. A worker terminated mid-write can leave its
-    # temporary file (a hidden *.tmp-pbrmap name no command trusts): a known limit (docs/reliability.md).
+    # Every final file a later command reads is whole, and a worker stopped mid-write removed its
+    # temporary file (SIGTERM raises WorkerStopped inside the target; its atomic writes clean up).
     assert not faults.unparsable(run)
-    assert all(Path(p).name.startswith(".") for p in faults.leftovers(run))
+    assert not faults.leftovers(run)

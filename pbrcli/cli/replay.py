@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
-import sys
 from pathlib import Path
-from typing import Any
 
 import click
 
-from pbrcli.cli._common import build_config, config_options, quiet_option
+from pbrcli.cli._common import build_config, config_options, progress_bar, quiet_option
 from pbrcli.errors import UsageError
 
 
@@ -53,7 +51,6 @@ def command(logs: tuple[Path, ...], run_dir: Path, config_path: Path | None, ove
     run.json and recording.rrd (docs/run-folder.md), and prints a summary:
     targets per state, frames used and skipped and why, bad messages.
     """
-    from tqdm import tqdm
 
     from pbrcli.pipeline.source import replay_log
     from pbrcli.pipeline.summary import summary_text
@@ -67,23 +64,10 @@ def command(logs: tuple[Path, ...], run_dir: Path, config_path: Path | None, ove
         from pbrcli.perception.detector import OnnxDetector
 
         detector = OnnxDetector(detector_path, detector_conf, detector_nms, detector_input)
-    # the bar appears with the first progress report, so that errors found while
-    # opening the log print their one line alone
-    bars: list[Any] = []
-
-    def progress(done_s: float, total_s: float) -> None:
-        if not bars:
-            bars.append(tqdm(total=total_s, unit="s", desc="replay", file=sys.stderr, disable=quiet, leave=False,
-                             bar_format="{desc}: {percentage:3.0f}% |{bar}| {n:.0f}/{total:.0f} s of log "
-                                        "[{elapsed}<{remaining}]"))
-        bars[0].update(max(0.0, done_s - bars[0].n))
-
-    try:
+    bar_format = "{desc}: {percentage:3.0f}% |{bar}| {n:.0f}/{total:.0f} s of log [{elapsed}<{remaining}]"
+    with progress_bar("replay", quiet, unit="s", bar_format=bar_format) as progress:
         result = replay_log(list(logs), run_dir, cfg, role_overrides=roles, images=images,
                             record=not no_recording, progress=progress, detector=detector)
-    finally:
-        for bar in bars:
-            bar.close()
     summary = dict(result.info["summary"])
     summary["elapsed_s"] = result.elapsed_s
     click.echo(summary_text(summary, result.targets, str(run_dir)))

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from pbrcli.cli._common import config_options, quiet_option
+from pbrcli.cli._common import config_options, progress_bar, quiet_option
 from pbrcli.config import load_config
 
 
@@ -29,21 +29,8 @@ def command(run: Path, config_path: Path | None, overrides: tuple[str, ...], sur
     base = config_path if config_path is not None else folder.path / "config.toml"
     cfg = load_config(base if base.is_file() else None, overrides)
 
-    bar = None
-    if not quiet:
-        from tqdm import tqdm
-
-        bar = tqdm(total=0, unit="PBR", desc="report", leave=False, disable=None)
-
-    def progress(done: int, total: int) -> None:
-        if bar is not None:
-            bar.total = total
-            bar.n = done
-            bar.refresh()
-
-    summary = build_report(run, cfg, surface=surface, progress=progress)
-    if bar is not None:
-        bar.close()
+    with progress_bar("report", quiet, unit="PBR", tty_only=True) as progress:
+        summary = build_report(run, cfg, surface=surface, progress=progress)
     states = ", ".join(f"{n} {s}" for s, n in sorted(summary.statuses.items())) or "none"
     click.echo(f"{summary.n_targets} targets, {summary.n_pbrs} PBRs ({states}); "
                f"contact tolerance {cfg.analysis.contact_tolerance} m"

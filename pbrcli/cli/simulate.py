@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Any
 
 import click
 
-from pbrcli.cli._common import build_config, config_options, quiet_option
+from pbrcli.cli._common import build_config, config_options, progress_bar, quiet_option
 
 
 @click.command("simulate")
@@ -48,8 +47,6 @@ def command(scenario: str, log_path: Path, truth_path: Path | None, fmt: str, se
     estimation circles and mapping circles its motion supervisor decides;
     `pbrmap replay` of the log repeats those decisions at the same times.
     """
-    from tqdm import tqdm
-
     from pbrcli.sim.scenario import load_scenario
     from pbrcli.sim.survey import simulate
 
@@ -58,17 +55,8 @@ def command(scenario: str, log_path: Path, truth_path: Path | None, fmt: str, se
     if closed_loop:
         _closed_loop(sc, cfg, log_path, truth_path, fmt, seed, precision, recall, quiet)
         return
-    bar = tqdm(total=1, unit="tick", desc="simulate", file=sys.stderr, disable=quiet, leave=False)
-
-    def progress(done: int, total: int) -> None:
-        bar.total = total
-        bar.n = done
-        bar.refresh()
-
-    try:
+    with progress_bar("simulate", quiet, unit="tick") as progress:
         result = simulate(sc, cfg, log_path, truth_path, fmt, seed, precision, recall, progress)
-    finally:
-        bar.close()
     c = result.counts
     click.echo(f"{result.log}: {result.duration:.0f} s flight, {c['poses']} poses, {c['frames']} colour+depth "
                f"frames, {c['detections']} detection messages")
@@ -80,22 +68,10 @@ def command(scenario: str, log_path: Path, truth_path: Path | None, fmt: str, se
 def _closed_loop(sc: Any, cfg: Any, log_path: Path, truth_path: Path | None, fmt: str, seed: int | None,
                  precision: float | None, recall: float | None, quiet: bool) -> None:
     """``--closed-loop``: fly, print what was decided and mapped."""
-    from tqdm import tqdm
-
     from pbrcli.sim.closed_loop import simulate_closed_loop
 
-    bar = tqdm(total=1.0, unit="s", desc="closed loop", file=sys.stderr, disable=quiet, leave=False,
-               bar_format="{desc}: {n:.0f} s flown [{elapsed}]")
-
-    def progress(done_s: float, total_s: float) -> None:
-        bar.total = total_s
-        bar.n = done_s
-        bar.refresh()
-
-    try:
+    with progress_bar("closed loop", quiet, unit="s", bar_format="{desc}: {n:.0f} s flown [{elapsed}]") as progress:
         result = simulate_closed_loop(sc, cfg, log_path, truth_path, fmt, seed, precision, recall, progress)
-    finally:
-        bar.close()
     c = result.counts
     click.echo(f"{result.log}: {result.duration:.0f} s closed-loop flight, {c['poses']} poses, "
                f"{c['frames']} colour+depth frames, {c['detections']} detection messages")

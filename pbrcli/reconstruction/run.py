@@ -17,6 +17,7 @@ import contextlib
 import json
 import multiprocessing as mp
 import os
+import signal
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -87,11 +88,39 @@ def build_jobs(run: RunFolder, cfg: Config, method: str, ids: Sequence[int] | No
     return jobs
 
 
+class WorkerStopped(BaseException):
+    """Raised in a worker by SIGTERM during a target: its atomic writes remove their temporary files."""
+
+
+_IN_JOB = False
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    if _IN_JOB:
+        raise WorkerStopped
+    # Idle in the pool's loop: nothing half-written; leave quietly (no traceback).
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    os.kill(os.getpid(), signal.SIGTERM)
+
+
+def _init_worker() -> None:
+    # Ctrl-C at a terminal reaches the whole process group: only the parent handles it,
+    # and stops the workers with SIGTERM, so a worker never prints a traceback of its own.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _on_sigterm)
+
+
 def _worker(job: TargetJob, queue: Any) -> dict[str, Any]:
+    global _IN_JOB
+
     def progress(stage: str, done: int, total: int) -> None:
         queue.put((job.target_id, stage, done, total))
 
-    return reconstruct_target(job, progress)
+    _IN_JOB = True
+    try:
+        return reconstruct_target(job, progress)
+    finally:
+        _IN_JOB = False
 
 
 def _outcome(job: TargetJob, report: dict[str, Any]) -> Outcome:
@@ -160,7 +189,8 @@ def run_jobs(jobs: Sequence[TargetJob], n_jobs: int, progress: bool) -> list[dic
                 th = threading.Thread(target=pump, daemon=True)
                 th.start()
                 try:
-                    with ProcessPoolExecutor(max_workers=min(n_jobs, len(jobs)), mp_context=ctx) as pool:
+                    with ProcessPoolExecutor(max_workers=min(n_jobs, len(jobs)), mp_context=ctx,
+                                             initializer=_init_worker) as pool:
                         futures = {pool.submit(_worker, job, queue): job for job in jobs}
                         try:
                             for fut in as_completed(futures):
@@ -184,10 +214,11 @@ def run_jobs(jobs: Sequence[TargetJob], n_jobs: int, progress: bool) -> list[dic
 def _stop_workers(pool: ProcessPoolExecutor, futures: Mapping[Any, Any]) -> None:
     """Ctrl-C (or a failure) in the parent: stop the workers now rather than wait for every target.
 
-    A Ctrl-C at a terminal reaches the workers too; a SIGINT or SIGTERM sent to
-    the parent alone would otherwise leave the pool's shutdown waiting for
-    each worker to finish its target. SIGTERM lets a worker's atomic writes
-    remove their temporary files.
+    The workers ignore SIGINT (a Ctrl-C at a terminal reaches them too), so
+    the parent alone decides; without this the pool's shutdown would wait for
+    each worker to finish its target. SIGTERM raises :class:`WorkerStopped`
+    in a worker busy with a target, so that its atomic writes remove their
+    temporary files, and ends an idle worker quietly.
     """
     for fut in futures:
         fut.cancel()
