@@ -91,14 +91,20 @@ def fit_ground_plane(candidates: FloatArray, tolerance: float, rng: np.random.Ge
     return GroundPlane(normal=n, offset=d, n_inliers=n_in)
 
 
-def largest_component(points: FloatArray, link: float) -> BoolArray:
-    """Mask of the largest set of ``points`` joined by links shorter than ``link`` (m)."""
+def component_labels(points: FloatArray, link: float) -> NDArray[np.int32]:
+    """Label (N,) of each point's connected part: points joined by chains of links shorter than ``link`` (m)."""
     n = len(points)
-    if n == 0:
-        return np.zeros(0, dtype=bool)
     pairs = cKDTree(points).query_pairs(link, output_type="ndarray")
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     _, labels = connected_components(graph, directed=False)
+    return np.asarray(labels, dtype=np.int32)
+
+
+def largest_component(points: FloatArray, link: float) -> BoolArray:
+    """Mask of the largest set of ``points`` joined by links shorter than ``link`` (m)."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=bool)
+    labels = component_labels(points, link)
     return np.asarray(labels == np.argmax(np.bincount(labels)))
 
 
@@ -109,12 +115,9 @@ def top_component(points: FloatArray, heights: FloatArray, link: float, min_size
     over unless nothing is larger. A balanced rock is the top of its stack,
     whether or not the reconstruction joined it to its pedestal.
     """
-    n = len(points)
-    if n == 0:
+    if len(points) == 0:
         return np.zeros(0, dtype=bool)
-    pairs = cKDTree(points).query_pairs(link, output_type="ndarray")
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    _, labels = connected_components(graph, directed=False)
+    labels = component_labels(points, link)
     sizes = np.bincount(labels)
     top = np.full(len(sizes), -np.inf)
     np.maximum.at(top, labels, heights)
