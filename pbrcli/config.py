@@ -134,6 +134,13 @@ class MotionConfig:
     beta_deg: float = _p(40.0, "vertical angle of the camera's scanning band", 1.0, 179.0, "deg")
     mapping_depression_deg: float = _p(45.0, "camera depression angle while mapping (authors: 40 to 45)", 0.0, 90.0, "deg")
     waypoints_per_circle: int = _p(15, "way points on each mapping circle", 3, 10000)
+    base_circle: bool = _p(True, "fly a low 'base' circle first, with the gimbal pitched up, to see the rock's "
+                           "underside near its contact (a departure from the paper: docs/planning.md); false "
+                           "gives the authors' circles exactly")
+    base_circle_height: float = _p(1.0, "height of the base circle above the b-cylinder's bottom", 0.0, 100.0, "m")
+    base_depression_deg: float = _p(15.0, "gimbal depression below the horizon on the base circle", -90.0, 90.0, "deg")
+    base_clearance: float = _p(0.8, "the base circle stays at least this high above the ground, where the ground "
+                               "height is known", 0.0, 100.0, "m")
     v_max: float = _p(1.0, "maximum speed of the trajectory", 0.0, 100.0, "m/s", lo_open=True)
     a_max: float = _p(1.0, "maximum acceleration of the trajectory", 0.0, 100.0, "m/s^2", lo_open=True)
     trajectory_degree: int = _p(9, "degree of the minimum-snap polynomial pieces (paper: 10th)", 9, 15)

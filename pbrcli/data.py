@@ -95,4 +95,5 @@ class TopicRoles:
     detections: str | None = None
     gps: str | None = None
     tf_static: str | None = None
+    tf: str | None = None
     reasons: dict[str, str] = field(default_factory=dict)

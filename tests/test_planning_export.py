@@ -52,9 +52,17 @@ def test_qgc_plan_structure(mapping_plan, tmp_path: Path) -> None:  # type: igno
         assert ITEM_KEYS <= set(it) and it["type"] == "SimpleItem" and it["doJumpId"] == i + 1
         assert len(it["params"]) == 7 and it["autoContinue"] is True
     cmds = [it["command"] for it in items]
-    # approach waypoint, ROI on the rock, the orbit's waypoints, ROI off.
+    # approach waypoint, ROI on the rock, the orbit's waypoints, ROI off; a gimbal
+    # command (1000) before the base circle and before the first circle at the mapping depression.
     assert cmds[0] == 16 and cmds[1] == 195 and cmds[-1] == 197
-    assert cmds[2:-1] == [16] * (len(mapping_plan.keypoints) - 1)
+    gimbal = [i for i, c in enumerate(cmds) if c == 1000]
+    assert [items[i]["params"][0] for i in gimbal] == [-15.0, -45.0]
+    assert all(cmds[i + 1] == 16 for i in gimbal)
+    w = MotionConfig().waypoints_per_circle
+    # the second command comes after the base circle's way points: before the first authors' circle
+    assert gimbal == [2, 2 + 1 + w]
+    rest = [c for i, c in enumerate(cmds[2:-1]) if i + 2 not in gimbal]
+    assert rest == [16] * (len(mapping_plan.keypoints) - 1)
     wps = [it for it in items if it["command"] == 16]
     assert all(it["frame"] == 3 for it in wps)
     # Waypoints convert back to the key points (lat, lon, relative altitude -> ENU).

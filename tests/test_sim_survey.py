@@ -15,6 +15,7 @@ from pbrcli.geometry.se3 import make_transform
 from pbrcli.io import messages as conv
 from pbrcli.io.logs import open_log
 from pbrcli.io.roles import ROLES, find_roles
+from pbrcli.io.tf import read_mount
 from pbrcli.sim.detector import score_detections, visible_boxes
 from pbrcli.sim.render import RgbdRenderer
 from pbrcli.sim.scenario import parse_scenario
@@ -106,6 +107,15 @@ def test_truth_file_describes_the_log(tiny: dict[str, Any]) -> None:
     assert {"search", "estimation", "mapping"} <= set(kinds)
 
 
+def _log_mount(log: Any) -> Any:
+    """The camera mount track of a simulated log, read from its /tf_static and /tf (the gimbal)."""
+    roles = find_roles(log.topics)
+    info = next(iter(log.messages([roles.camera_info])))
+    found = read_mount(log, roles.tf_static, roles.tf, conv.to_camera_model(info.decode()).frame_id, ["base_link"])
+    assert found.track is not None and found.source == "tf"
+    return found.track
+
+
 def test_logged_poses_carry_the_estimate_error(tiny: dict[str, Any]) -> None:
     res = tiny["a"]
     truth = json.loads(res.truth.read_text())
@@ -127,14 +137,14 @@ def test_detector_precision_and_recall_measured_from_the_log(tiny: dict[str, Any
     world = build_world(sc)
     cam = sim_camera(sc, cfg)
     renderer = RgbdRenderer(world.objects, cam)
-    T_b_c = make_transform(cfg.camera.extrinsic_translation, cfg.camera.extrinsic_quaternion)
     frames = []
     with open_log(res.log) as log:
+        mount = _log_mount(log)
         for m in log.messages(["/darknet_ros/bounding_boxes"]):
             det = conv.to_detections(m.decode(), m.msgtype)
             i = int(np.argmin(np.abs(true[:, 0] - det.t)))
             assert abs(true[i, 0] - det.t) < 1e-6
-            T_w_c = make_transform(true[i, 1:4], true[i, 4:8]) @ T_b_c
+            T_w_c = make_transform(true[i, 1:4], true[i, 4:8]) @ mount.at([det.t])[0]
             pbrs, _ = visible_boxes(renderer.labels(T_w_c), 1, sc.get("detector", "min_pixels"))
             frames.append((det.boxes, np.array([pbrs[k] for k in sorted(pbrs)]).reshape(-1, 4)))
     precision, recall, _, _, n_true = score_detections(frames)
@@ -180,7 +190,7 @@ def test_cli_refuses_a_bad_scenario_in_one_line(tmp_path: Path, capsys: pytest.C
 
 
 def test_logged_depth_lands_on_the_true_surfaces(tiny: dict[str, Any]) -> None:
-    """Back-project logged depth with the true pose, K and /tf_static mount: points lie on the world."""
+    """Back-project logged depth with the true pose, K and the logged gimbal mount: points lie on the world."""
     import open3d as o3d
 
     res, sc = tiny["a"], tiny["scenario"]
@@ -192,9 +202,10 @@ def test_logged_depth_lands_on_the_true_surfaces(tiny: dict[str, Any]) -> None:
         scene.add_triangles(o3d.core.Tensor(obj.mesh.vertices.astype(np.float32)),  # type: ignore[call-overload]
                             o3d.core.Tensor(obj.mesh.triangles.astype(np.uint32)))  # type: ignore[call-overload]
     with open_log(res.log) as log:
-        tf = next(iter(log.messages(["/tf_static"]))).decode().transforms[0].transform
-        T_b_c = make_transform([tf.translation.x, tf.translation.y, tf.translation.z],
-                               [tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w])
+        mount = _log_mount(log)
+        # the gimbal moved during the flight (the base circle and the mapping circles)
+        depression = np.degrees(mount.depression(mount.stamps))
+        assert depression.max() == pytest.approx(60.0) and depression.min() == pytest.approx(15.0)
         info = next(iter(log.messages(["/r200/rgb/camera_info"])))
         K = conv.to_camera_model(info.decode()).K
         dists = []
@@ -207,7 +218,7 @@ def test_logged_depth_lands_on_the_true_surfaces(tiny: dict[str, Any]) -> None:
             z = d[v, u]
             pc = np.column_stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z])
             i = int(np.argmin(np.abs(true[:, 0] - im.t)))
-            T_w_c = make_transform(true[i, 1:4], true[i, 4:8]) @ T_b_c
+            T_w_c = make_transform(true[i, 1:4], true[i, 4:8]) @ mount.at([im.t])[0]
             pw = pc @ T_w_c[:3, :3].T + T_w_c[:3, 3]
             dists.append(scene.compute_distance(o3d.core.Tensor(pw.astype(np.float32))).numpy())  # type: ignore[call-overload]
     dist = np.concatenate(dists)

@@ -22,6 +22,9 @@ Rules (higher rank wins; ties go to the topic with more messages, then name):
   layouts and are not taken).
 - gps: NavSatFix; ``/mavros/global_position/global`` first, "raw" fixes last.
 - tf_static: a TFMessage topic whose name ends in ``tf_static``.
+- tf: the dynamic transforms, a TFMessage topic named ``/tf`` (any
+  namespace), else another TFMessage topic not named ``tf_static``; a
+  gimbal's changing camera mount comes from it (docs/logs.md).
 
 A topic whose type has no definition cannot be decoded and is never chosen.
 """
@@ -45,6 +48,7 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "pose": POSE_TYPES, "camera_info": ("sensor_msgs/CameraInfo",), "color": IMAGE_TYPES,
     "depth": IMAGE_TYPES, "detections": DETECTION_TYPES, "gps": ("sensor_msgs/NavSatFix",),
     "tf_static": ("tf2_msgs/TFMessage", "tf/tfMessage"),
+    "tf": ("tf2_msgs/TFMessage", "tf/tfMessage"),
 }
 
 
@@ -103,6 +107,15 @@ def _tf_rank(t: TopicInfo) -> tuple[int, str]:
     if t.name.rstrip("/").endswith("tf_static"):
         return 100, "the static transforms"
     return -1, "dynamic transforms"
+
+
+def _tf_dynamic_rank(t: TopicInfo) -> tuple[int, str]:
+    name = t.name.rstrip("/")
+    if name.endswith("tf_static"):
+        return -1, "static transforms"
+    if name == "/tf" or name.endswith("/tf"):
+        return 100, "the dynamic transforms"
+    return 10, "a transform stream"
 
 
 def _plain_rank(what: str) -> Callable[[TopicInfo], tuple[int, str]]:
@@ -174,6 +187,7 @@ def find_roles(topics: Mapping[str, TopicInfo], overrides: Mapping[str, str] | N
     ranks: dict[str, Callable[[TopicInfo], tuple[int, str]]] = {
         "pose": _pose_rank, "color": _color_rank, "depth": _depth_rank,
         "detections": _plain_rank("a detection type pbrmap reads"), "gps": _gps_rank, "tf_static": _tf_rank,
+        "tf": _tf_dynamic_rank,
     }
     for role in ROLES:
         if role in overrides:

@@ -3,6 +3,8 @@
 A *frame* is one detection message made usable: its boxes (validated and
 undistorted), the camera-to-world transform ``T_w_c = T_w_b(t) @ T_b_c`` at
 the stamp ``t`` of the image the boxes were found on, and the camera model.
+``T_b_c(t)`` is the camera mount at that stamp (a fixed mount, or a gimbal's
+:class:`~pbrcli.geometry.mount.MountTrack` read from ``/tf``).
 ``T_w_b(t)`` is interpolated from the pose stream (linear position, slerp
 rotation, :class:`~pbrcli.geometry.interpolate.PoseInterpolator`).
 
@@ -24,6 +26,7 @@ from numpy.typing import NDArray
 from pbrcli.data import Detections, PoseStamped
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.interpolate import PoseInterpolator
+from pbrcli.geometry.mount import MountTrack
 
 FloatArray = NDArray[np.float64]
 
@@ -156,15 +159,16 @@ class FrameAssembler:
     ----------
     camera : CameraModel
         Intrinsics of the detector's images (from CameraInfo or configuration).
-    T_b_c : (4, 4) array
-        Camera optical frame to body transform (m).
+    T_b_c : (4, 4) array or MountTrack
+        Camera optical frame to body transform (m): fixed, or a track over
+        time (a gimbal); see :meth:`set_mount`.
     max_gap_s : float
         Longest pose gap interpolated across (s).
     """
 
-    def __init__(self, camera: CameraModel, T_b_c: FloatArray, max_gap_s: float) -> None:
+    def __init__(self, camera: CameraModel, T_b_c: FloatArray | MountTrack, max_gap_s: float) -> None:
         self.camera = camera
-        self.T_b_c = np.asarray(T_b_c, dtype=float)
+        self.set_mount(T_b_c if isinstance(T_b_c, MountTrack) else MountTrack.constant(T_b_c))
         self.poses = PoseInterpolator(max_gap_s)
         self._held: deque[tuple[Detections, float]] = deque()
         self._now = -math.inf  # latest log time seen (s)
@@ -174,6 +178,18 @@ class FrameAssembler:
         self.frames_skipped: Counter[str] = Counter()
         self.boxes_dropped: Counter[str] = Counter()
         self.poses_rejected = 0
+
+    def set_mount(self, mount: MountTrack) -> None:
+        """Use ``mount`` for the frames built from now on (a static one is kept as a matrix: no per-frame cost)."""
+        self.mount = mount
+        self._static: FloatArray | None = None if len(mount.stamps) > 1 else mount.static
+        self.T_b_c = mount.static
+
+    def mount_at(self, t: float) -> FloatArray:
+        """``T_b_c`` (4, 4) at stamp ``t`` (s)."""
+        if self._static is not None:
+            return self._static
+        return self.mount.at(np.array([t]))[0]
 
     def step(self, message: PoseStamped | Detections, log_time: float) -> list[Frame]:
         """Take one pose or detection message recorded at ``log_time`` (s); return the frames now ready.
@@ -265,7 +281,7 @@ class FrameAssembler:
         T_w_b[:3, :3] = quaternion_matrix(pose[1])
         T_w_b[:3, 3] = pose[0]
         self.frames_used += 1
-        return Frame(t=float(t), log_time=float(log_time), T_w_b=T_w_b, T_w_c=T_w_b @ self.T_b_c,
+        return Frame(t=float(t), log_time=float(log_time), T_w_b=T_w_b, T_w_c=T_w_b @ self.mount_at(t),
                      camera=self.camera, boxes=boxes,
                      scores=scores[ok] if scores.shape[0] == raw.shape[0] else np.ones(len(boxes)),
                      raw_boxes=raw)

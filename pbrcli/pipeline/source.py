@@ -1,8 +1,8 @@
 """Replay a flight log into a RUN folder: the reading side of ``pbrmap replay``.
 
 :func:`replay_log` opens the log, finds the topic roles, reads the camera
-intrinsics (the first valid CameraInfo), the extrinsic (``/tf_static`` or the
-configuration) and the GPS origin in short pre-passes that stop early, then
+intrinsics (the first valid CameraInfo), the camera mount (``/tf`` for a
+gimbal, ``/tf_static``, or the configuration: :func:`mount_of`) and the GPS origin in short pre-passes that stop early, then
 streams the pose and detection topics once, in log-time order (images only
 with ``images=True``: replay from logged detections decodes no pixels),
 through :class:`~pbrcli.pipeline.replay.Replay`, and writes the RUN folder
@@ -24,6 +24,7 @@ from pbrcli.config import Config
 from pbrcli.data import TopicRoles
 from pbrcli.errors import BadMessage, MissingRoleError
 from pbrcli.geometry.camera import CameraModel
+from pbrcli.geometry.mount import MountTrack
 from pbrcli.geometry.se3 import make_transform
 from pbrcli.io.digest import log_digest
 from pbrcli.pipeline.replay import Recorder, Replay, b_cylinder_record, build_replay, target_records
@@ -66,28 +67,25 @@ def _first_camera(reader: Any, topic: str | None, cfg: Config) -> tuple[CameraMo
     return CameraModel.from_fov(c.width, c.height, c.hfov_deg), "config", bad
 
 
-def _extrinsic(reader: Any, topic: str | None, camera_frame: str, cfg: Config) -> tuple[FloatArray, str, str]:
-    """(T_b_c, source, note): from /tf_static when it connects the camera to a body frame, else configuration."""
-    from pbrcli.io.messages import camera_extrinsic, to_transforms
+def mount_of(reader: Any, roles: TopicRoles, camera_frame: str, cfg: Config) -> tuple[MountTrack, str, str]:
+    """(T_b_c track, source, note): the camera mount from ``/tf`` + ``/tf_static``, else the configuration.
+
+    Source "tf" when a transform on the camera's chain to a body frame
+    changes on ``/tf`` (a gimbal: interpolated in time, see
+    :class:`~pbrcli.geometry.mount.MountTrack`), "tf_static" when the chain
+    is all static, "config" otherwise (with a one-line note why). The
+    reconstruction workers call this too, on the same log.
+    """
+    from pbrcli.io.tf import read_mount
 
     note = ""
-    if topic is not None and camera_frame:
-        transforms = []
-        for n, msg in enumerate(reader.messages([topic])):
-            if n >= PREPASS_LIMIT:
-                break
-            try:
-                transforms.extend(to_transforms(msg.decode()))
-            except BadMessage:
-                continue
-        found = camera_extrinsic(transforms, BODY_FRAMES, camera_frame)
-        if found is not None:
-            return found[0], "tf_static", ""
-        note = f"/tf_static does not connect camera frame '{camera_frame}' to a body frame; configured extrinsic used"
-    elif topic is not None:
-        note = "camera frame unknown (no CameraInfo frame_id); configured extrinsic used"
+    if roles.tf_static is not None or roles.tf is not None:
+        found = read_mount(reader, roles.tf_static, roles.tf, camera_frame, BODY_FRAMES)
+        if found.track is not None and found.source is not None:
+            return found.track, found.source, ""
+        note = f"{found.note}; configured extrinsic used"
     c = cfg.camera
-    return make_transform(c.extrinsic_translation, c.extrinsic_quaternion), "config", note
+    return MountTrack.constant(make_transform(c.extrinsic_translation, c.extrinsic_quaternion)), "config", note
 
 
 def _gps_origin(reader: Any, topic: str | None) -> dict[str, float] | None:
@@ -126,7 +124,8 @@ def _detection_rate(reader: Any, topic: str) -> float:
 
 
 def _roles_dict(roles: TopicRoles) -> dict[str, str | None]:
-    return {k: getattr(roles, k) for k in ("pose", "camera_info", "color", "depth", "detections", "gps", "tf_static")}
+    return {k: getattr(roles, k) for k in ("pose", "camera_info", "color", "depth", "detections", "gps", "tf_static",
+                                                "tf")}
 
 
 def _camera_dict(cam: CameraModel) -> dict[str, Any]:
@@ -173,7 +172,8 @@ def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
                                    "name one with --topic detections=NAME", reader.path)
         camera, camera_source, bad_infos = _first_camera(reader, roles.camera_info, cfg)
         cam_frame = camera.frame_id
-        T_b_c, T_source, T_note = _extrinsic(reader, roles.tf_static, cam_frame, cfg)
+        mount, T_source, T_note = mount_of(reader, roles, cam_frame, cfg)
+        T_b_c = mount.static
         gps = _gps_origin(reader, roles.gps)
         det_topic = roles.color if detector is not None else roles.detections
         assert det_topic is not None
@@ -198,6 +198,7 @@ def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
                 replay = build_replay(cfg, camera, T_b_c, det_rate, writer.events, recorders,
                                       pose_sink=writer.poses.add, plan_sink=writer.write_plan,
                                       on_deregistered=save_points)
+                replay.frames.set_mount(mount)
                 t0 = reader.start
                 if bad_infos:
                     for _ in range(bad_infos):
@@ -228,6 +229,7 @@ def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
                 "roles": _roles_dict(roles),
                 "camera": _camera_dict(camera), "camera_source": camera_source,
                 "T_b_c": np.asarray(T_b_c).tolist(), "T_b_c_source": T_source,
+                "mount": _mount_info(mount, T_source, replay.frames.mount.held),
                 "gps_origin": gps, "ground_z": replay.ground_z,
                 "start": reader.start, "end": reader.end, "seed": cfg.seed,
                 "sort": dict(zip(("min_hits", "max_age"), _sort_frames(cfg, det_rate), strict=True)),
@@ -238,6 +240,17 @@ def replay_log(paths: Sequence[str | Path], run_dir: str | Path, cfg: Config,
             }
             writer.finish(info, targets)
     return ReplayResult(Path(run_dir), info, targets, time.perf_counter() - wall0)
+
+
+def _mount_info(mount: MountTrack, source: str, held: int) -> dict[str, Any]:
+    """run.json's ``mount``: where the mount came from and, for a gimbal, its span and depression range."""
+    out: dict[str, Any] = {"source": source, "dynamic": source == "tf"}
+    if source == "tf":
+        dep = np.degrees(mount.depression(mount.stamps))
+        out.update(stamps=int(len(mount.stamps)), start=float(mount.stamps[0]), end=float(mount.stamps[-1]),
+                   depression_deg=[round(float(dep.min()), 3), round(float(dep.max()), 3)],
+                   frames_held=int(held))
+    return out
 
 
 def _motion_info(replay: Replay) -> dict[str, Any] | None:

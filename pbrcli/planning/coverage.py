@@ -62,11 +62,13 @@ def side_grid(cyl: BCylinder, z_lo: float, z_hi: float, n_azimuth: int, spacing:
     return pts, normal
 
 
-def seen_by_views(points: FloatArray, normals: FloatArray, views: FloatArray, depression: float, beta: float,
-                  hfov: float, max_range: float | None = None, chunk: int = 64) -> NDArray[np.bool_]:
+def seen_by_views(points: FloatArray, normals: FloatArray, views: FloatArray, depression: float | FloatArray,
+                  beta: float, hfov: float, max_range: float | None = None, chunk: int = 64) -> NDArray[np.bool_]:
     """Which of the (P, 3) points lie inside the scanning band of at least one of the (V, 4) views.
 
-    The angle tests are done on tangents and cosines (no arctangent): a
+    ``depression`` (rad) is the camera's, one for all views or one a view
+    (V,) (a gimbal that pitches during the pass). The angle tests are done on
+    tangents and cosines (no arctangent): a
     depression ``phi`` is in ``[lo, hi]`` iff ``horiz tan(lo) <= dz <= horiz
     tan(hi)``, and a bearing is within ``h`` of the yaw iff the unit
     direction's dot product with the yaw's is at least ``cos(h)``. With
@@ -75,11 +77,13 @@ def seen_by_views(points: FloatArray, normals: FloatArray, views: FloatArray, de
     seen = np.zeros(len(points), dtype=bool)
     # Depressions beyond +-90 deg do not exist: clamp the band so the tangent test stays valid.
     lim = math.pi / 2 - 1e-9
-    tan_lo = math.tan(max(depression - beta / 2.0 - ANGLE_TOL, -lim))
-    tan_hi = math.tan(min(depression + beta / 2.0 + ANGLE_TOL, lim))
+    dep = np.broadcast_to(np.asarray(depression, dtype=float), (len(views),))
+    tan_lo_all = np.tan(np.maximum(dep - beta / 2.0 - ANGLE_TOL, -lim))
+    tan_hi_all = np.tan(np.minimum(dep + beta / 2.0 + ANGLE_TOL, lim))
     cos_h = math.cos(min(hfov / 2.0 + ANGLE_TOL, math.pi))
     for start in range(0, len(views), chunk):
         v = views[start:start + chunk]
+        tan_lo, tan_hi = tan_lo_all[None, start:start + chunk], tan_hi_all[None, start:start + chunk]
         dx = v[None, :, 0] - points[:, None, 0]  # (P, V) from point to camera
         dy = v[None, :, 1] - points[:, None, 1]
         dz = v[None, :, 2] - points[:, None, 2]
@@ -94,10 +98,12 @@ def seen_by_views(points: FloatArray, normals: FloatArray, views: FloatArray, de
     return seen
 
 
-def coverage(cyl: BCylinder, views: ArrayLike, depression: float, beta: float, hfov: float,
+def coverage(cyl: BCylinder, views: ArrayLike, depression: float | FloatArray, beta: float, hfov: float,
              base_height: float = 0.3, n_azimuth: int = 72, spacing: float = 0.1,
              max_range: float | None = None) -> Coverage:
     """Side and base coverage of ``cyl`` by (V, 4) views x, y, z (m), yaw (rad); angles in rad.
+
+    ``depression`` is the camera's, for all views or (V,) one a view.
 
     The grid has ``n_azimuth`` azimuths and heights every ``spacing`` m;
     ``max_range`` (m) limits how far a view sees (the depth a reconstruction

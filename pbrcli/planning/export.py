@@ -6,12 +6,20 @@
   b-cylinder or survey region, and the GPS origin when known. Positions are
   local ENU metres, yaw radians (ENU: 0 = east, counter-clockwise, unwrapped).
 - ``plan.csv``: one row a sample, ``t, x, y, z, yaw, vx, vy, vz, ax, ay, az``
-  (+ ``latitude, longitude, altitude_rel`` with a GPS origin).
+  (+ ``depression_deg``, the gimbal's, for a plan with a gimbal schedule;
+  + ``latitude, longitude, altitude_rel`` with a GPS origin). plan.json
+  carries the same as ``gimbal_depression_deg`` per key point and
+  ``samples.depression_deg``.
 - ``plan.plan``: a QGroundControl plan (``fileType`` "Plan", version 1), one
   ``MAV_CMD_NAV_WAYPOINT`` (16) a key point in frame 3 (global, altitude
   relative to home) with its heading, bracketed by ``MAV_CMD_DO_SET_ROI_LOCATION``
   (195) on the rock and ``MAV_CMD_DO_SET_ROI_NONE`` (197) for estimation and
-  mapping orbits. Needs the GPS origin (the home position).
+  mapping orbits. A plan with a gimbal schedule (mapping) gets a
+  ``MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW`` (1000; the MAVLink gimbal v2
+  command that PX4 and ArduPilot >= 4.3 run in missions) before the first
+  orbit key point and wherever the depression changes: pitch = minus the
+  depression (deg, positive up), yaw 0 relative to the vehicle (the vehicle
+  yaws to the rock), rates NaN (null in the JSON), flags 0, all gimbals. Needs the GPS origin (the home position).
 - ``plan.geojson``: a FeatureCollection with the path as a WGS84 LineString
   (RFC 7946: longitude, latitude, altitude) and, for orbits, the rock as a
   Point. Needs the GPS origin.
@@ -44,6 +52,7 @@ MAX_SAMPLES = 20000
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_DO_SET_ROI_LOCATION = 195
 MAV_CMD_DO_SET_ROI_NONE = 197
+MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW = 1000
 MAV_FRAME_MISSION = 2
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
 MAV_AUTOPILOT_PX4 = 12  # the authors flew PX4 through MAVROS
@@ -97,6 +106,10 @@ def plan_to_dict(plan: Plan, origin: GeoOrigin | None = None) -> dict[str, Any]:
         "survey": ({"region": _r(plan.region), "spacing": plan.spacing} if plan.region is not None else None),
         "gps_origin": origin.to_dict() if origin is not None else None,
     }
+    dep = plan.depression_at(t)
+    if plan.gimbal is not None and dep is not None:
+        out["gimbal_depression_deg"] = _r(np.degrees(plan.gimbal), 4)
+        out["samples"]["depression_deg"] = _r(np.degrees(dep), 4)
     return out
 
 
@@ -117,6 +130,12 @@ def plan_csv(plan: Plan, origin: GeoOrigin | None = None) -> str:
     pos, vel, acc, yaw = traj.sample(t)
     cols = ["t", "x", "y", "z", "yaw", "vx", "vy", "vz", "ax", "ay", "az"]
     data = np.column_stack([t, pos, yaw, vel, acc])
+    nd = [4] + [6] * 10
+    dep = plan.depression_at(t)
+    if dep is not None:
+        cols.append("depression_deg")
+        data = np.column_stack([data, np.degrees(dep)])
+        nd.append(4)
     if origin is not None:
         cols += ["latitude", "longitude", "altitude_rel"]
         llh = enu_to_geodetic(pos, origin)
@@ -124,7 +143,7 @@ def plan_csv(plan: Plan, origin: GeoOrigin | None = None) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(cols)
-    nd = [4] + [6] * 10 + ([9, 9, 3] if origin is not None else [])
+    nd += [9, 9, 3] if origin is not None else []
     for row in data:
         w.writerow([f"{v:.{d}f}" for v, d in zip(row, nd, strict=True)])
     return buf.getvalue()
@@ -157,6 +176,7 @@ def qgc_plan(plan: Plan, origin: GeoOrigin) -> dict[str, Any]:
     def add(command: int, frame: int, params: list[Any], altitude: float | None) -> None:
         items.append(_item(command, frame, params, len(items) + 1, altitude))
 
+    commanded: float | None = None
     for i in range(len(kp)):
         if orbit and i == 1:  # after the approach: look at the rock for the whole orbit
             assert roi is not None
@@ -164,6 +184,12 @@ def qgc_plan(plan: Plan, origin: GeoOrigin) -> dict[str, Any]:
             alt = round(float(r[2] - origin.altitude), 3)
             add(MAV_CMD_DO_SET_ROI_LOCATION, MAV_FRAME_GLOBAL_RELATIVE_ALT,
                 [0, 0, 0, 0, round(float(r[0]), 9), round(float(r[1]), 9), alt], alt)
+        if plan.gimbal is not None and i >= 1:
+            pitch = round(-math.degrees(float(plan.gimbal[i])), 2)
+            if commanded is None or abs(pitch - commanded) > 1e-6:
+                # before the way point that starts a circle flown at a new depression
+                add(MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, MAV_FRAME_MISSION, [pitch, 0, None, None, 0, 0, 0], None)
+                commanded = pitch
         alt = round(float(rel[i]), 3)
         add(MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL_RELATIVE_ALT,
             [0, accept, 0, round(float(heading[i]), 2), round(float(llh[i, 0]), 9), round(float(llh[i, 1]), 9), alt],

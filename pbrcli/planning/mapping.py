@@ -84,3 +84,38 @@ def mapping_circles(cyl: BCylinder, cfg: MotionConfig, vfov: float | None = None
         circles.append(np.column_stack([cyl.centre[0] + r_c * np.cos(az), cyl.centre[1] + r_c * np.sin(az),
                                         np.full(w, z), az + math.pi]))
     return circles
+
+
+def base_circle_z(cyl: BCylinder, cfg: MotionConfig, ground_z: float | None = None) -> float:
+    """Height (m) of the base circle: ``z_min + base_circle_height``, at least ``ground_z + base_clearance``."""
+    z = cyl.z_min + cfg.base_circle_height
+    if ground_z is not None and np.isfinite(ground_z):
+        z = max(z, float(ground_z) + cfg.base_clearance)
+    return float(z)
+
+
+def circles_with_base(cyl: BCylinder, cfg: MotionConfig, vfov: float | None = None, start_azimuth: float = 0.0,
+                      ground_z: float | None = None) -> tuple[list[FloatArray], list[float]]:
+    """The mapping circles with the base circle first, and each circle's gimbal depression (rad).
+
+    With ``cfg.base_circle`` a circle at :func:`base_circle_z`, radius
+    ``r_e + r_m``, camera at ``base_depression_deg``, precedes the authors'
+    circles (:func:`mapping_circles`, at ``mapping_depression_deg``), which
+    then continue one turn further round. Why (docs/planning.md): at the
+    authors' heights and depression no view sees the rock's underside near
+    the contact, whose surface faces steeply down; a view from about a metre
+    above the bottom, looking nearly level, does. The base circle is left out
+    when it would not be below the first authors' circle.
+    """
+    circles = mapping_circles(cyl, cfg, vfov, start_azimuth)
+    mapping = math.radians(cfg.mapping_depression_deg)
+    if not cfg.base_circle:
+        return circles, [mapping] * len(circles)
+    z_b = base_circle_z(cyl, cfg, ground_z)
+    if z_b >= circles[0][0, 2] - 1e-6:
+        return circles, [mapping] * len(circles)
+    base = circles[0].copy()
+    base[:, 2] = z_b
+    # the base circle takes the first turn: the authors' circles go on one turn further (yaw unwrapped)
+    shifted = [np.column_stack([c[:, :3], c[:, 3] + 2.0 * math.pi]) for c in circles]
+    return [base, *shifted], [math.radians(cfg.base_depression_deg)] + [mapping] * len(circles)

@@ -11,6 +11,7 @@ where the UAV stops before it flies the circles.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -24,8 +25,9 @@ from pbrcli.planning.coverage import Coverage, coverage
 from pbrcli.planning.errors import PlanError
 from pbrcli.planning.estimation import estimation_circle, yaw_towards
 from pbrcli.planning.lawnmower import check_polygon, footprint_spacing, lawnmower, lawnmower_yaw
-from pbrcli.planning.mapping import mapping_circles
+from pbrcli.planning.mapping import circles_with_base
 from pbrcli.planning.minsnap import Trajectory, concatenate, min_snap_trajectory
+from pbrcli.planning.survey_path import lawnmower_trajectory
 
 FloatArray = NDArray[np.float64]
 
@@ -53,6 +55,34 @@ class Plan:
     spacing: float | None = None
     t_start: float = 0.0
     n_circles: int = 0
+    gimbal: FloatArray | None = field(default=None, compare=False)
+
+    def keypoint_times(self) -> FloatArray:
+        """Trajectory time (s) at which each key point is reached (N,).
+
+        The trajectory passes its own key points at its breaks; a plan key
+        point it skipped (a zero-length approach hop) gets the time of the
+        next one, where the UAV already is.
+        """
+        tk, br = self.trajectory.keypoints, self.trajectory.breaks - self.trajectory.breaks[0]
+        out = np.empty(len(self.keypoints))
+        j = 0
+        for i, k in enumerate(self.keypoints):
+            out[i] = br[min(j, len(br) - 1)]
+            if j < len(tk) and np.linalg.norm(tk[j, :3] - k[:3]) < 1e-6:
+                j += 1
+        return out
+
+    def depression_at(self, t: ArrayLike) -> FloatArray | None:
+        """Gimbal depression (rad) at trajectory times ``t`` (s): linear between key points; None without a gimbal plan.
+
+        ``gimbal`` (N,) is the depression at each key point; between two key
+        points the gimbal turns at a constant rate (before the first and after
+        the last it holds).
+        """
+        if self.gimbal is None:
+            return None
+        return np.asarray(np.interp(np.asarray(t, dtype=float), self.keypoint_times(), self.gimbal))
 
     @property
     def duration(self) -> float:
@@ -120,43 +150,56 @@ def plan_estimation(centre: ArrayLike, uav_position: ArrayLike, cfg: MotionConfi
 
 
 def plan_mapping(cyl: BCylinder, uav_position: ArrayLike, cfg: MotionConfig, hfov: float, vfov: float | None = None,
-                 target_id: int | None = None, uav_yaw: float | None = None, t_start: float = 0.0) -> Plan:
+                 target_id: int | None = None, uav_yaw: float | None = None, t_start: float = 0.0,
+                 start_depression: float | None = None, ground_z: float | None = None) -> Plan:
     """The mapping plan: from the UAV down to the first circle, the circles bottom to top, and the coverage.
 
     A UAV closer to the axis than the circles first flies out to their
     radius at its altitude, then down. Circles start on the UAV's azimuth
     from the axis; the last circle is
     closed (a key point back at its start) so every circle is flown whole.
-    ``hfov`` / ``vfov`` (rad) are the camera's fields of view (the coverage
-    check and the band width check).
+    With ``cfg.base_circle`` the lowest circle is the base circle
+    (:func:`~pbrcli.planning.mapping.circles_with_base`, above ``ground_z`` m
+    by the clearance when the ground is known). ``gimbal`` holds each key
+    point's depression (rad): the circle's, and ``start_depression`` (rad;
+    default the first circle's) at the UAV's position, so the gimbal turns
+    during the approach. ``hfov`` / ``vfov`` (rad) are the camera's fields of
+    view (the coverage check, with each view's own depression, and the band
+    width check).
     """
     p = np.asarray(uav_position, dtype=float).reshape(3)
     d = p[:2] - cyl.axis_xy
     az0 = math.atan2(d[1], d[0]) if np.hypot(*d) > 1e-9 else 0.0
-    circles = mapping_circles(cyl, cfg, vfov, az0)
+    circles, depressions = circles_with_base(cyl, cfg, vfov, az0, ground_z)
     last = circles[-1]
     r_c = cyl.radius + cfg.r_m
     az_end = az0 + 2.0 * math.pi * len(circles)
     closing = np.array([[cyl.centre[0] + r_c * math.cos(az_end), cyl.centre[1] + r_c * math.sin(az_end),
                          last[0, 2], az_end + math.pi]])
     path = np.vstack([*circles, closing])
+    gimbal = np.concatenate([np.full(len(c), dep) for c, dep in zip(circles, depressions, strict=True)]
+                            + [[depressions[-1]]])
     start = _start(p, cyl.axis_xy, uav_yaw)
+    first = depressions[0] if start_depression is None else float(start_depression)
     n_approach = 1
     if np.hypot(*d) < r_c - 1e-6:
         # Above the rock: first out to the circles' radius at the present altitude, then down,
         # so that the straight descent cannot cut through a tall b-cylinder.
         via = np.array([cyl.centre[0] + r_c * math.cos(az0), cyl.centre[1] + r_c * math.sin(az0), p[2], start[3]])
         path = np.vstack([via[None, :], path])
+        gimbal = np.concatenate([[first], gimbal])
         n_approach = 2
     kp = _join(start, path)
+    gimbal = np.concatenate([[first], gimbal])
     traj = approach_then(kp, cfg, n_approach)
+    plan = Plan("mapping", kp, traj, target_id=target_id, centre=cyl.centre_3d, b_cylinder=cyl,
+                t_start=t_start, n_circles=len(circles), gimbal=gimbal)
     t = np.append(np.arange(0.0, traj.duration, VIEW_INTERVAL), traj.duration)
     pos, _, _, yaw = traj.sample(t)
-    cov = coverage(cyl, np.column_stack([pos, yaw]), math.radians(cfg.mapping_depression_deg),
+    dep = plan.depression_at(t)
+    cov = coverage(cyl, np.column_stack([pos, yaw]), dep if dep is not None else math.radians(cfg.mapping_depression_deg),
                    math.radians(cfg.beta_deg), hfov, max_range=cfg.coverage_max_range)
-    centre = cyl.centre_3d
-    return Plan("mapping", kp, traj, target_id=target_id, centre=centre, b_cylinder=cyl, coverage=cov,
-                t_start=t_start, n_circles=len(circles))
+    return dataclasses.replace(plan, coverage=cov)
 
 
 def densify(path: FloatArray, max_segment: float) -> FloatArray:
@@ -181,11 +224,12 @@ def plan_survey(region: ArrayLike, altitude: float, cfg: MotionConfig, camera: C
 
     ``spacing`` (m) defaults to :func:`footprint_spacing` for ``camera``
     looking ``depression`` rad below the horizon with ``cfg.side_overlap``.
-    Lines are split into pieces of at most four spacings (:func:`densify`).
+    Each line is flown straight at its heading, with a turn in place and a
+    straight crossing between lines
+    (:func:`~pbrcli.planning.survey_path.lawnmower_trajectory`).
     """
     poly = check_polygon(region)
     if spacing is None:
         spacing = footprint_spacing(camera, altitude, depression, cfg.side_overlap)
-    path = lawnmower_yaw(lawnmower(poly, altitude, spacing, heading))
-    kp = densify(path, 4.0 * spacing)
-    return Plan("survey", kp, _traj(kp, cfg), region=poly, spacing=float(spacing))
+    kp, traj = lawnmower_trajectory(lawnmower_yaw(lawnmower(poly, altitude, spacing, heading)), cfg)
+    return Plan("survey", kp, traj, region=poly, spacing=float(spacing))

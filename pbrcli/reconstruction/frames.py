@@ -9,8 +9,9 @@
 - Colour and depth frames pair by stamp: each depth frame takes the nearest
   colour frame within ``max_dt`` s, one-to-one (the closest pairs first), so
   a frame with no partner is dropped and counted.
-- A frame's camera pose is ``T_w_c = T_w_b(t) @ T_b_c`` with ``T_w_b``
-  interpolated in the pose stream (linear position, slerp rotation).
+- A frame's camera pose is ``T_w_c = T_w_b(t) @ T_b_c(t)`` with ``T_w_b``
+  interpolated in the pose stream (linear position, slerp rotation) and
+  ``T_b_c(t)`` the mount at the stamp (fixed, or a gimbal's track).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from numpy.typing import NDArray
 
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.interpolate import PoseInterpolator
+from pbrcli.geometry.mount import MountTrack
 from pbrcli.geometry.se3 import invert, make_transform
 from pbrcli.reconstruction.clean import BCylinder
 
@@ -111,23 +113,26 @@ def in_windows(t: FloatArray, windows: list[tuple[float, float]]) -> NDArray[np.
 
 
 class CameraPoses:
-    """Camera poses ``T_w_c = T_w_b(t) @ T_b_c`` at any stamp of the pose stream.
+    """Camera poses ``T_w_c = T_w_b(t) @ T_b_c(t)`` at any stamp of the pose stream.
 
-    ``poses`` is the RUN's (N, 8) array: t, x, y, z, qx, qy, qz, qw (s, m).
+    ``poses`` is the RUN's (N, 8) array: t, x, y, z, qx, qy, qz, qw (s, m);
+    ``T_b_c`` a fixed (4, 4) mount or a :class:`~pbrcli.geometry.mount.MountTrack`.
     """
 
-    def __init__(self, poses: FloatArray, T_b_c: FloatArray, max_gap_s: float) -> None:
+    def __init__(self, poses: FloatArray, T_b_c: FloatArray | MountTrack, max_gap_s: float) -> None:
         self._interp = PoseInterpolator(max_gap_s)
         for row in np.asarray(poses, dtype=float):
             self._interp.append(row[0], row[1:4], row[4:8])
-        self.T_b_c = np.asarray(T_b_c, dtype=float)
+        self.mount = T_b_c if isinstance(T_b_c, MountTrack) else MountTrack.constant(T_b_c)
+        self.T_b_c = self.mount.static
 
     def at(self, t: float) -> FloatArray | None:
         """(4, 4) camera-to-world pose at stamp ``t``, or None when the stream has no pose there."""
         p = self._interp.at(t)
         if p is None:
             return None
-        return make_transform(p[0], p[1]) @ self.T_b_c
+        T_b_c = self.T_b_c if len(self.mount.stamps) == 1 else self.mount.at(np.array([t]))[0]
+        return make_transform(p[0], p[1]) @ T_b_c
 
     def many(self, stamps: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
         """(N, 4, 4) poses at ``stamps`` (identity where absent) and the mask of stamps that have one."""

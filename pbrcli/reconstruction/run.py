@@ -79,7 +79,8 @@ def build_jobs(run: RunFolder, cfg: Config, method: str, ids: Sequence[int] | No
             windows=mapping_windows(events, tid), log_paths=[str(p) for p in run.log_paths],
             color_topic=roles.get("color"), depth_topic=roles.get("depth"), camera=dict(camera),
             T_b_c=T_b_c.tolist(), config=config_to_dict(cfg), method=method,
-            recording_id=recording_id))
+            recording_id=recording_id, mount_source=str((info.get("mount") or {}).get("source", "config")),
+            tf_static_topic=roles.get("tf_static"), tf_topic=roles.get("tf")))
     if ids is not None:
         missing = sorted(set(ids) - {j.target_id for j in jobs})
         if missing:

@@ -24,6 +24,7 @@ from pbrcli.config import Config, config_from_dict
 from pbrcli.data import Image
 from pbrcli.errors import BadMessage
 from pbrcli.geometry.camera import CameraModel
+from pbrcli.geometry.mount import MountTrack
 from pbrcli.io.atomic import write_json
 from pbrcli.io.clouds import Cloud, write_laz, write_ply
 from pbrcli.reconstruction import NotReconstructed
@@ -57,6 +58,10 @@ class TargetJob:
     config: dict[str, Any]
     method: str
     recording_id: str = "pbrmap-replay"
+    #: run.json's mount source; "tf" (a gimbal) makes the worker re-read the mount from the log's transforms
+    mount_source: str = "config"
+    tf_static_topic: str | None = None
+    tf_topic: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -106,6 +111,20 @@ def _no_frames_reason(what: str, n_bad: int, bad: Mapping[str, int], other: int)
     return f"{other} {other_name} frames but no {'colour' if what == 'color' else 'depth'} frame in the pass"
 
 
+def job_mount(job: TargetJob, camera: CameraModel) -> MountTrack:
+    """The camera mount of the job: re-read from the log's ``/tf`` for a gimbal (as replay read it), else run.json's."""
+    from pbrcli.io.logs import open_log
+    from pbrcli.io.tf import read_mount
+    from pbrcli.pipeline.source import BODY_FRAMES
+
+    fixed = MountTrack.constant(np.asarray(job.T_b_c, dtype=float))
+    if job.mount_source != "tf" or job.tf_topic is None:
+        return fixed
+    with open_log([Path(p) for p in job.log_paths]) as log:
+        found = read_mount(log, job.tf_static_topic, job.tf_topic, camera.frame_id, BODY_FRAMES)
+    return found.track if found.track is not None else fixed
+
+
 def load_frames(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bool) -> Frames:
     """Read, decode, pair and pose the target's frames (see the module text)."""
     from pbrcli.io.logs import open_log
@@ -113,7 +132,7 @@ def load_frames(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bo
     rc = cfg.reconstruction
     cyl = BCylinder.from_dict(job.b_cylinder)
     poses = np.load(Path(job.run_path) / "poses.npy", allow_pickle=False)
-    cam_poses = CameraPoses(poses, np.asarray(job.T_b_c, dtype=float), cfg.poses.max_gap_s)
+    cam_poses = CameraPoses(poses, job_mount(job, camera), cfg.poses.max_gap_s)
     if job.color_topic is None:
         raise NotReconstructed("the log has no colour image topic")
     if need_depth and job.depth_topic is None:

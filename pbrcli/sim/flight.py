@@ -12,7 +12,10 @@ simulator flies what the method would.
 ``--closed-loop``: take-off, the lawn-mower search over the area at the
 survey altitude, then for each PBR (in order of distance along the way) a
 climb back to the survey altitude, the estimation circle around its true
-centre, the mapping circles around its true b-cylinder, and finally the
+centre, the mapping circles around its true b-cylinder (with the base
+circle and the gimbal schedule of the plan: segments carry it, and
+:meth:`Flight.depression` gives the camera's depression at any time; other
+segments fly at the mount's ``camera.depression_deg``), and finally the
 return home and landing. A closed-loop flight will append segments while it
 runs (:meth:`Flight.append`) from the motion supervisor's plans.
 """
@@ -47,6 +50,8 @@ class Segment:
     trajectory: Trajectory
     t_start: float
     target: int | None = None
+    #: the gimbal's schedule (times from the segment's start s, depressions rad), linear between; None: the mount's
+    gimbal: tuple[FloatArray, FloatArray] | None = None
 
     @property
     def t_end(self) -> float:
@@ -63,9 +68,10 @@ class Flight:
     def duration(self) -> float:
         return self.segments[-1].t_end if self.segments else 0.0
 
-    def append(self, kind: str, trajectory: Trajectory, target: int | None = None) -> Segment:
-        """Fly ``trajectory`` after the current end; returns the new segment."""
-        seg = Segment(kind, trajectory, self.duration, target)
+    def append(self, kind: str, trajectory: Trajectory, target: int | None = None,
+               gimbal: tuple[FloatArray, FloatArray] | None = None) -> Segment:
+        """Fly ``trajectory`` after the current end (with the gimbal ``gimbal``, see :class:`Segment`); returns it."""
+        seg = Segment(kind, trajectory, self.duration, target, gimbal)
         self.segments.append(seg)
         return seg
 
@@ -88,6 +94,22 @@ class Flight:
             p, _, _, y = seg.trajectory.sample(t[sel] - seg.t_start)
             pos[sel], yaw[sel] = p, y
         return pos, yaw, idx
+
+
+    def depression(self, t: FloatArray, default: float) -> FloatArray:
+        """The gimbal's depression (T,) rad at flight times ``t`` (s): each segment's schedule, else ``default``."""
+        t = np.asarray(t, dtype=float).reshape(-1)
+        out = np.full(len(t), float(default))
+        if not self.segments:
+            return out
+        starts = np.array([s.t_start for s in self.segments])
+        idx = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(self.segments) - 1)
+        for i in np.unique(idx):
+            seg = self.segments[int(i)]
+            if seg.gimbal is not None:
+                sel = idx == i
+                out[sel] = np.interp(t[sel] - seg.t_start, seg.gimbal[0], seg.gimbal[1])
+        return out
 
 
 def goto(start: FloatArray, start_yaw: float, end: FloatArray, end_yaw: float, cfg: Config) -> Trajectory:
@@ -141,8 +163,9 @@ def scripted_flight(cfg: Config, camera: CameraModel, region: FloatArray, home: 
             pos, yaw = flight.end_state()
         if mapping:
             plan = plan_mapping(cyl, pos, m, math.radians(cfg.camera.hfov_deg), camera.vfov, target_id=tid,
-                                uav_yaw=yaw)
-            flight.append(MAPPING, plan.trajectory, tid)
+                                uav_yaw=yaw, start_depression=math.radians(cfg.camera.depression_deg))
+            assert plan.gimbal is not None
+            flight.append(MAPPING, plan.trajectory, tid, (plan.keypoint_times(), plan.gimbal))
             pos, yaw = flight.end_state()
     if pos[2] < altitude - 0.5:
         flight.append(TRANSIT, goto(pos, yaw, np.array([pos[0], pos[1], altitude]), yaw, cfg))

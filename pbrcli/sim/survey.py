@@ -33,6 +33,7 @@ from pbrcli.config import Config
 from pbrcli.data import Detections, GpsFix, Image, PoseStamped, Transform
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.geo import enu_to_geodetic
+from pbrcli.geometry.mount import gimbal_mount, matrices_to_quat, pitch_matrix
 from pbrcli.geometry.se3 import make_transform
 from pbrcli.io.atomic import atomic_open, atomic_path, write_json
 from pbrcli.planning.bcylinder import BCylinder
@@ -63,6 +64,8 @@ class Topics:
     tf_static: str
     camera_frame: str
     detection_family: str
+    tf: str = "/tf"
+    gimbal_frame: str = "camera_gimbal_link"
 
 
 ROS1_TOPICS = Topics("/mavros/local_position/pose", "/mavros/global_position/global", "/r200/rgb/image_raw",
@@ -134,6 +137,42 @@ def flight_for(world: World, cfg: Config, camera: CameraModel, truth: dict[str, 
                            f["search"], f["estimation"], f["mapping"])
 
 
+def gimbal_transforms(cfg: Config, topics: Topics, depression: FloatArray) -> tuple[Transform, FloatArray]:
+    """The gimbal's fixed part and its joint: (static gimbal -> camera transform, joint quaternions (T, 4)).
+
+    The chain is ``base_link -> gimbal frame`` (on ``/tf``: the configured
+    camera position, pitched ``depression`` rad about the body's y axis) then
+    ``gimbal frame -> camera optical frame`` (on ``/tf_static``: the
+    configured mount's rotation with its own depression taken out), so that
+    at ``camera.depression_deg`` the chain is exactly the configured mount
+    (:func:`~pbrcli.geometry.mount.gimbal_mount`).
+    """
+    d0 = math.radians(cfg.camera.depression_deg)
+    T_b_c0 = make_transform(cfg.camera.extrinsic_translation, cfg.camera.extrinsic_quaternion)
+    R_g_c = pitch_matrix(-d0)[:3, :3] @ T_b_c0[:3, :3]
+    static = Transform(T0, topics.gimbal_frame, topics.camera_frame, np.zeros(3), matrices_to_quat(R_g_c[None])[0])
+    d = np.asarray(depression, dtype=float).reshape(-1)
+    joint = np.column_stack([np.zeros_like(d), np.sin(d / 2), np.zeros_like(d), np.cos(d / 2)])
+    return static, joint
+
+
+def gimbal_ticks(depression: FloatArray, period: int) -> NDArray[np.bool_]:
+    """Pose ticks at which ``/tf`` carries the gimbal: every ``period`` ticks, and each tick next to a change.
+
+    Between two written values the depression is then constant or changing
+    at a constant rate, so the reader's interpolation gives back the flown
+    gimbal exactly at every tick.
+    """
+    d = np.asarray(depression, dtype=float)
+    change = np.abs(np.diff(d)) > 1e-12
+    write = np.zeros(len(d), bool)
+    write[::max(1, period)] = True
+    write[0] = write[-1] = True
+    write[:-1] |= change
+    write[1:] |= change
+    return write
+
+
 def _period(rate_hz: float, pose_rate: float) -> int:
     """A stream's period in pose ticks (0 = never)."""
     return 0 if rate_hz <= 0 else max(1, int(round(pose_rate / rate_hz)))
@@ -191,7 +230,12 @@ def run_survey(sc: Scenario, cfg: Config, log_path: str | Path, truth_path: str 
     q_est = yaw_quaternions(yaw + yaw_err)
     est = pos + err
     geo = enu_to_geodetic(est, world.gps_origin)
-    T_b_c = make_transform(cfg.camera.extrinsic_translation, cfg.camera.extrinsic_quaternion)
+    T_b_c0 = make_transform(cfg.camera.extrinsic_translation, cfg.camera.extrinsic_quaternion)
+    depression = flight.depression(tick_t, math.radians(cfg.camera.depression_deg))
+    T_b_c = gimbal_mount(T_b_c0, math.radians(cfg.camera.depression_deg), depression)
+    gimbal_static, joint_q = gimbal_transforms(cfg, topics, depression)
+    tf_tick = gimbal_ticks(depression, int(round(R)))
+    ext = np.asarray(cfg.camera.extrinsic_translation, dtype=float)
     renderer = RgbdRenderer(world.objects, camera, cam["depth_min"], cam["depth_max"], cam["depth_noise"],
                             np.random.default_rng([sc.seed, 13]))
     detector = DetectorModel(precision if precision is not None else det_cfg["precision"],
@@ -211,17 +255,18 @@ def run_survey(sc: Scenario, cfg: Config, log_path: str | Path, truth_path: str 
     col_topic = topics.color + ("/compressed" if cam["compressed"] else "")
     dep_topic = topics.depth + ("/compressedDepth" if cam["compressed"] else "")
     with LogWriter(log_path, fmt) as writer:
-        writer.write_tf_static(topics.tf_static, [Transform(
-            T0, "base_link", topics.camera_frame, np.asarray(cfg.camera.extrinsic_translation, dtype=float),
-            np.asarray(cfg.camera.extrinsic_quaternion, dtype=float))], t=T0)
+        writer.write_tf_static(topics.tf_static, [gimbal_static], t=T0)
         for i in range(n):
             t = T0 + float(tick_t[i])
             writer.write_pose(topics.pose, PoseStamped(t, est[i], q_est[i], "map"))
             counts["poses"] += 1
+            if tf_tick[i]:
+                writer.write_tf_static(topics.tf, [Transform(t, "base_link", topics.gimbal_frame, ext, joint_q[i])], t=t)
+                counts["tf"] = counts.get("tf", 0) + 1
             if p_gps and i % p_gps == 0:
                 writer.write_gps(topics.gps, GpsFix(t, float(geo[i, 0]), float(geo[i, 1]), float(geo[i, 2])))
                 counts["gps"] += 1
-            T_w_c = make_transform(pos[i], q[i]) @ T_b_c
+            T_w_c = make_transform(pos[i], q[i]) @ T_b_c[i]
             kind = kinds[int(seg_idx[i])]
             period = p_map if kind == MAPPING else p_est if kind == ESTIMATION else p_search
             if period and i % period == 0:
@@ -278,7 +323,9 @@ def _write_truth(truth: dict[str, Any], world: World, flight: Flight, log_path: 
                     "start": T0, "end": float(T0 + tick_t[-1])}
     truth["camera"] = {"K": np.asarray(camera.K).round(9).tolist(), "width": camera.width, "height": camera.height,
                        "T_b_c_translation": list(cfg.camera.extrinsic_translation),
-                       "T_b_c_quaternion": list(cfg.camera.extrinsic_quaternion)}
+                       "T_b_c_quaternion": list(cfg.camera.extrinsic_quaternion),
+                       "mount_depression_deg": cfg.camera.depression_deg,
+                       "gimbal": "pitched about the body's y axis, logged on /tf (docs/simulator.md)"}
     truth["flight"] = [{"kind": s.kind, "target": s.target, "t_start": round(T0 + s.t_start, 6),
                         "t_end": round(T0 + s.t_end, 6)} for s in flight.segments]
     truth["detector"] = detector
