@@ -112,3 +112,16 @@ def test_open_mesh_file_is_refused(tmp_path: Path) -> None:
     sc = parse(BASE.replace("size = 1.2\n", "size = 1.2\nmesh = \"open.obj\"\n", 1), tmp_path)
     with pytest.raises(ScenarioError, match="not closed"):
         build_world(sc)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("seed", [1, 5])
+def test_seeds_whose_rocks_come_down_on_a_corner_still_build(seed: int) -> None:
+    # blender_field with seeds 1 and 5 once left a cut with fewer than three vertices under it
+    # (no contact outline): `make evaluate`'s seed 1 crashed in `pbrmap simulate`.
+    import dataclasses
+
+    world = build_world(dataclasses.replace(load_scenario("blender_field"), seed=seed))
+    for p in world_truth(world)["pbrs"]:
+        assert p["alpha_deg"] >= MIN_ALPHA_DEG
+    for pbr in world.pbrs:
+        assert len(pbr.contact_xy) >= 3

@@ -174,7 +174,10 @@ def _cut_for_contact(v: FloatArray, fraction: float) -> float:
         below = v[v[:, 2] < mid, :2]
         half = 0.0 if len(below) < 3 else float(np.linalg.norm(below - below.mean(0), axis=1).max())
         lo, hi = (mid, hi) if half < target else (lo, mid)
-    return 0.5 * (lo + hi)
+    cut = 0.5 * (lo + hi)
+    # A rock whose lowest vertices are far apart (a sharp corner down) can leave fewer than
+    # three below the midpoint: then the first height tested with a face of three or more.
+    return cut if int((v[:, 2] < cut).sum()) >= 3 else hi
 
 
 def _fibonacci_sphere(n: int) -> FloatArray:
