@@ -1,8 +1,8 @@
 """The multi-seed study behind ``make evaluate``: Table I over several simulated surveys.
 
 For each seed: ``pbrmap simulate SCENARIO --seed S`` (closed loop by default,
-the paper's worst-case detector), ``pbrmap replay``, ``pbrmap reconstruct``
-and ``pbrmap evaluate``; then the mean and the worst of every figure over the
+the paper's worst-case detector), ``pbrmap replay``, ``pbrmap reconstruct``,
+``pbrmap report`` (for the alpha error) and ``pbrmap evaluate``; then the mean and the worst of every figure over the
 seeds, checked against the project's goals:
 
 - mapped precision and recall 100 % on every seed;
@@ -60,6 +60,7 @@ def run_seed(scenario: str, seed: int, out: Path, closed_loop: bool, precision: 
         ("simulate", sim),
         ("replay", [*pbrmap, "replay", str(log), "-o", str(run), "--quiet"]),
         ("reconstruct", [*pbrmap, "reconstruct", str(run), "--quiet", *(["-j", str(jobs)] if jobs else [])]),
+        ("report", [*pbrmap, "report", str(run), "--quiet"]),
         ("evaluate", [*pbrmap, "evaluate", str(run), "--truth", str(truth)]),
     ]
     timings = {}
@@ -70,8 +71,9 @@ def run_seed(scenario: str, seed: int, out: Path, closed_loop: bool, precision: 
         t0 = time.perf_counter()
         code = _run(args, steps_log)
         timings[name] = round(time.perf_counter() - t0, 1)
-        # reconstruct exits 1 when a target fails; the evaluation still says what was mapped.
-        if code != 0 and name != "reconstruct":
+        # reconstruct exits 1 when a target fails, and a failed report only loses the alpha
+        # column: the evaluation still says what was mapped.
+        if code != 0 and name not in ("reconstruct", "report"):
             return {"seed": seed, "failed_step": name, "exit": code, "log": str(steps_log), "seconds": timings}
     result: dict[str, Any] = json.loads((run / "evaluation" / "evaluation.json").read_text(encoding="utf-8"))
     result["seed"] = seed
