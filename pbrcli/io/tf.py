@@ -16,12 +16,14 @@ so the mount they use is the same.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from pbrcli.data import Transform
 from pbrcli.errors import BadMessage
 from pbrcli.geometry.mount import MountTrack, chain_mount, quat_to_matrices
 
@@ -59,6 +61,18 @@ def _edge_tracks(stamped: dict[tuple[str, str], list[tuple[float, Any, Any]]]) -
     return out
 
 
+def _chain(static: dict[tuple[str, str], list[tuple[float, Any, Any]]],
+           dynamic: dict[tuple[str, str], list[tuple[float, Any, Any]]], camera_frame: str,
+           body_frames: Sequence[str]) -> tuple[MountTrack, str, bool] | None:
+    # a /tf edge that also has a static value is the moving one
+    edges = _edge_tracks({k: v for k, v in static.items() if k not in dynamic}) + _edge_tracks(dynamic)
+    return chain_mount(edges, body_frames, camera_frame)
+
+
+def _stamp(tr: Transform, log_time: float) -> float:
+    return tr.t if np.isfinite(tr.t) and tr.t > 0 else log_time
+
+
 def read_mount(reader: Any, tf_static_topic: str | None, tf_topic: str | None, camera_frame: str,
                body_frames: Sequence[str]) -> MountReading:
     """The camera's mount (see the module text) from an open log ``reader``.
@@ -90,11 +104,9 @@ def read_mount(reader: Any, tf_static_topic: str | None, tf_topic: str | None, c
                 bad += 1
                 continue
             for tr in trs:
-                t = tr.t if np.isfinite(tr.t) and tr.t > 0 else msg.log_time
-                dynamic.setdefault((tr.parent, tr.child), []).append((t, tr.translation, tr.rotation))
-    # a /tf edge that also has a static value is the moving one
-    edges = _edge_tracks({k: v for k, v in static.items() if k not in dynamic}) + _edge_tracks(dynamic)
-    found = chain_mount(edges, body_frames, camera_frame)
+                dynamic.setdefault((tr.parent, tr.child), []).append((_stamp(tr, msg.log_time), tr.translation,
+                                                                      tr.rotation))
+    found = _chain(static, dynamic, camera_frame, body_frames)
     if found is None:
         what = "/tf_static or /tf" if tf_topic else "/tf_static"
         return MountReading(None, None, None, 0, bad,
@@ -102,3 +114,44 @@ def read_mount(reader: Any, tf_static_topic: str | None, tf_topic: str | None, c
     track, body, moving = found
     stamps = len(track.stamps) if moving else 0
     return MountReading(track, "tf" if moving else "tf_static", body, stamps, bad, "")
+
+
+class MountStream:
+    """The mount of a live log, as its ``/tf`` arrives: what :func:`read_mount` gives, over recent stamps.
+
+    ``static`` are the ``/tf_static`` transforms; :meth:`add` takes each
+    ``/tf`` message's transforms in log order. :meth:`track` is the chain
+    over the last ``window_s`` s of dynamic values (the frames that need it
+    are at most seconds old), built as :func:`read_mount` builds it, so that
+    a live replay and a later replay of the log use the same mount.
+    """
+
+    def __init__(self, static: Sequence[Transform], camera_frame: str, body_frames: Sequence[str],
+                 window_s: float = 20.0) -> None:
+        self._static = {(tr.parent, tr.child): [(0.0, tr.translation, tr.rotation)] for tr in static}
+        self._dynamic: dict[tuple[str, str], deque[tuple[float, Any, Any]]] = {}
+        self.camera_frame = camera_frame
+        self.body_frames = tuple(body_frames)
+        self.window_s = window_s
+        self._track: MountTrack | None = None
+        self._fallback = _chain(self._static, {}, camera_frame, self.body_frames)
+
+    def add(self, transforms: Sequence[Transform], log_time: float) -> None:
+        """Take the transforms of one ``/tf`` message recorded at ``log_time`` (s)."""
+        for tr in transforms:
+            q = self._dynamic.setdefault((tr.parent, tr.child), deque())
+            t = _stamp(tr, log_time)
+            q.append((t, tr.translation, tr.rotation))
+            while q and q[0][0] < t - self.window_s:
+                q.popleft()
+        self._track = None
+
+    def track(self) -> MountTrack | None:
+        """The chain now (None while nothing connects the camera to a body frame)."""
+        if self._track is None:
+            found = _chain(self._static, {k: list(v) for k, v in self._dynamic.items()}, self.camera_frame,
+                           self.body_frames)
+            if found is None:
+                found = self._fallback
+            self._track = None if found is None else found[0]
+        return self._track

@@ -27,6 +27,7 @@ from pbrcli.data import Detections, PoseStamped
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.interpolate import PoseInterpolator
 from pbrcli.geometry.mount import MountTrack
+from pbrcli.io.tf import MountStream
 
 FloatArray = NDArray[np.float64]
 
@@ -168,6 +169,7 @@ class FrameAssembler:
 
     def __init__(self, camera: CameraModel, T_b_c: FloatArray | MountTrack, max_gap_s: float) -> None:
         self.camera = camera
+        self._stream: MountStream | None = None
         self.set_mount(T_b_c if isinstance(T_b_c, MountTrack) else MountTrack.constant(T_b_c))
         self.poses = PoseInterpolator(max_gap_s)
         self._held: deque[tuple[Detections, float]] = deque()
@@ -185,8 +187,16 @@ class FrameAssembler:
         self._static: FloatArray | None = None if len(mount.stamps) > 1 else mount.static
         self.T_b_c = mount.static
 
+    def set_mount_stream(self, stream: MountStream) -> None:
+        """Take the mount from a live ``/tf`` stream (a closed-loop simulation) from now on."""
+        self._stream = stream
+
     def mount_at(self, t: float) -> FloatArray:
         """``T_b_c`` (4, 4) at stamp ``t`` (s)."""
+        if self._stream is not None:
+            track = self._stream.track()
+            if track is not None:
+                return track.at(np.array([t]))[0]
         if self._static is not None:
             return self._static
         return self.mount.at(np.array([t]))[0]

@@ -43,10 +43,13 @@ from pbrcli.config import Config
 from pbrcli.data import Detections, GpsFix, Image, PoseStamped, Transform
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.geo import enu_to_geodetic
+from pbrcli.geometry.mount import gimbal_mount
 from pbrcli.geometry.se3 import make_transform
 from pbrcli.io.atomic import atomic_open
+from pbrcli.io.tf import MountStream
 from pbrcli.io.writer import LogWriter
 from pbrcli.pipeline.replay import ListSink, Replay, build_replay
+from pbrcli.pipeline.source import BODY_FRAMES
 from pbrcli.planning.plans import plan_survey
 from pbrcli.sim.closed_loop_flight import DecisionFlight
 from pbrcli.sim.closed_loop_truth import write_closed_loop_truth
@@ -62,6 +65,7 @@ from pbrcli.sim.survey import (
     T0,
     Topics,
     _period,
+    gimbal_transforms,
     pose_errors,
     sim_camera,
     yaw_quaternions,
@@ -165,14 +169,17 @@ def _mount(cfg: Config, topics: Topics) -> Transform:
                      np.asarray(cfg.camera.extrinsic_quaternion, dtype=float))
 
 
-def _feeder(replay_box: list[Replay]) -> Callable[[str, str, float, Any], None]:
+def _feeder(replay_box: list[Replay], mount: MountStream | None = None) -> Callable[[str, str, float, Any], None]:
     from pbrcli.errors import BadMessage
-    from pbrcli.io.messages import to_detections, to_pose
+    from pbrcli.io.messages import to_detections, to_pose, to_transforms
 
     def feed(role: str, msgtype: str, log_time: float, decoded: Any) -> None:
         replay = replay_box[0]
         try:
-            if role == "pose":
+            if role == "tf":  # the gimbal, as a later replay reads it from /tf
+                if mount is not None:
+                    mount.add(to_transforms(decoded), log_time)
+            elif role == "pose":
                 replay.pose(to_pose(decoded, msgtype), log_time)
             else:
                 replay.detections(to_detections(decoded, msgtype), log_time)
@@ -222,7 +229,10 @@ def run_closed_loop(sc: Scenario, cfg: Config, log_path: str | Path, truth_path:
     jitter = err_rng.normal(size=(n_max, 3)) * pose_cfg["jitter"]
     jitter[:, 2] *= 0.5
     yaw_err = np.radians(0.5) * pose_errors(n_max, 1.0 / R, 1.0, pose_cfg["correlation_s"], 0.1, err_rng)[:, 0]
-    T_b_c_true = make_transform(cfg.camera.extrinsic_translation, cfg.camera.extrinsic_quaternion)
+    T_b_c0 = make_transform(cfg.camera.extrinsic_translation, cfg.camera.extrinsic_quaternion)
+    d0 = math.radians(cfg.camera.depression_deg)
+    gimbal_static, _ = gimbal_transforms(cfg, topics, np.zeros(1))
+    ext = np.asarray(cfg.camera.extrinsic_translation, dtype=float)
     renderer = RgbdRenderer(world.objects, camera, cam["depth_min"], cam["depth_max"], cam["depth_noise"],
                             np.random.default_rng([sc.seed, 13]))
     detector = PerPbrDetectorModel(precision if precision is not None else det_cfg["precision"],
@@ -245,14 +255,16 @@ def run_closed_loop(sc: Scenario, cfg: Config, log_path: str | Path, truth_path:
     counts = {"poses": 0, "gps": 0, "frames": 0, "detections": 0}
     true_poses: list[FloatArray] = []
     expected = survey.duration + 60.0
-    tapped = {topics.pose: "pose", topics.detections: "detections"}
-    with _TapWriter(log_path, fmt, tapped, _feeder(box)) as writer:
+    tapped = {topics.pose: "pose", topics.detections: "detections", topics.tf: "tf"}
+    mount_stream = MountStream([gimbal_static], camera.frame_id, BODY_FRAMES)
+    with _TapWriter(log_path, fmt, tapped, _feeder(box, mount_stream)) as writer:
         det_times = T0 + np.arange(0, 200 * p_det + 1, p_det)[:201] / R
         cam_model, T_b_c, rate = replay_inputs(writer, topics, camera, cfg, det_times)
         replay = build_replay(cfg, cam_model, T_b_c, rate, sink)
+        replay.frames.set_mount_stream(mount_stream)
         box.append(replay)
         assert replay.motion is not None
-        writer.write_tf_static(topics.tf_static, [_mount(cfg, topics)], t=T0)
+        writer.write_tf_static(topics.tf_static, [gimbal_static], t=T0)
         seen = 0
         land_t: float | None = None
         i = 0
@@ -265,6 +277,11 @@ def run_closed_loop(sc: Scenario, cfg: Config, log_path: str | Path, truth_path:
             writer.write_pose(topics.pose, PoseStamped(t, sp[:3] + jitter[i], q_est, "map"))
             counts["poses"] += 1
             true_poses.append(np.array([t, *p_true, *q_true]))
+            # the gimbal follows the mapping plan's schedule; /tf at every tick (the future is not known here)
+            dep = flight.depression(t, d0)
+            writer.write_tf_static(topics.tf, [Transform(t, "base_link", topics.gimbal_frame, ext,
+                                                         gimbal_transforms(cfg, topics, np.array([dep]))[1][0])], t=t)
+            T_b_c_true = gimbal_mount(T_b_c0, d0, np.array([dep]))[0]
             if p_gps and i % p_gps == 0:  # the GPS fix carries the estimator's position
                 geo = enu_to_geodetic((sp[:3] + jitter[i])[None, :], world.gps_origin)[0]
                 writer.write_gps(topics.gps, GpsFix(t, float(geo[0]), float(geo[1]), float(geo[2])))

@@ -56,6 +56,7 @@ class FlownSegment:
     trajectory: Trajectory | None = None
     offset: float = 0.0
     hold: FloatArray | None = None
+    plan: Any = None  # the Plan flown, whose gimbal schedule the camera follows (mapping)
 
     def sample(self, t: float) -> FloatArray:
         """The setpoint (x, y, z m, yaw rad) at log time ``t`` (clamped to the segment)."""
@@ -153,7 +154,14 @@ class DecisionFlight:
             self._start(_hold_segment(kind, t, here, tid))
         else:
             t_start = float(plan.t_start)
-            self._start(FlownSegment(kind, t_start, t_start + plan.duration, tid, plan.trajectory))
+            self._start(FlownSegment(kind, t_start, t_start + plan.duration, tid, plan.trajectory,
+                                     plan=plan if kind == MAPPING else None))
+
+    def depression(self, t: float, default: float) -> float:
+        """The gimbal's depression (rad) at log time ``t``: the mapping plan's schedule, else ``default``."""
+        cur = self.current
+        dep = None if cur.plan is None else cur.plan.depression_at(np.array([cur.offset + t - cur.t_start]))
+        return float(default) if dep is None else float(dep[0])
 
     @property
     def finished(self) -> bool:
