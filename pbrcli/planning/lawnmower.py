@@ -123,6 +123,26 @@ def footprint_spacing(camera: CameraModel, altitude: float, depression: float, s
     return (1.0 - side_overlap) * width
 
 
+def footprint_depth(camera: CameraModel, altitude: float, depression: float) -> float:
+    """Along-track depth (m) of the image's ground footprint from ``altitude`` m over flat ground.
+
+    The camera looks along the track ``depression`` rad below the horizon;
+    its nearest row sees the ground at ``altitude / tan(depression + vfov/2)``
+    ahead, its farthest row at ``altitude / tan(depression - vfov/2)``. The
+    depth is their difference (how far the UAV flies while a ground point
+    crosses the image from its top to its bottom row); a camera whose top
+    row reaches the horizon has no far edge and raises :class:`PlanError`.
+    """
+    if altitude <= 0 or not math.isfinite(altitude):
+        raise PlanError(f"survey altitude must be positive, got {altitude}")
+    half_v = math.atan((camera.height / 2.0) / camera.fy)
+    far_angle = depression - half_v
+    if far_angle <= 0:
+        raise PlanError("the camera's top row sees the horizon: the footprint has no far edge")
+    near_angle = min(depression + half_v, math.pi / 2)
+    return altitude / math.tan(far_angle) - altitude / math.tan(near_angle)
+
+
 def longest_edge_heading(poly: FloatArray) -> float:
     """Heading (rad, ENU: 0 = east, counter-clockwise) of the polygon's longest edge."""
     d = np.roll(poly, -1, axis=0) - poly

@@ -27,6 +27,7 @@ from pbrcli.planning.estimation import estimation_circle, yaw_towards
 from pbrcli.planning.lawnmower import check_polygon, footprint_spacing, lawnmower, lawnmower_yaw
 from pbrcli.planning.mapping import circles_with_base
 from pbrcli.planning.minsnap import Trajectory, concatenate, min_snap_trajectory
+from pbrcli.planning.survey_path import lawnmower_trajectory
 
 FloatArray = NDArray[np.float64]
 
@@ -223,11 +224,12 @@ def plan_survey(region: ArrayLike, altitude: float, cfg: MotionConfig, camera: C
 
     ``spacing`` (m) defaults to :func:`footprint_spacing` for ``camera``
     looking ``depression`` rad below the horizon with ``cfg.side_overlap``.
-    Lines are split into pieces of at most four spacings (:func:`densify`).
+    Each line is flown straight at its heading, with a turn in place and a
+    straight crossing between lines
+    (:func:`~pbrcli.planning.survey_path.lawnmower_trajectory`).
     """
     poly = check_polygon(region)
     if spacing is None:
         spacing = footprint_spacing(camera, altitude, depression, cfg.side_overlap)
-    path = lawnmower_yaw(lawnmower(poly, altitude, spacing, heading))
-    kp = densify(path, 4.0 * spacing)
-    return Plan("survey", kp, _traj(kp, cfg), region=poly, spacing=float(spacing))
+    kp, traj = lawnmower_trajectory(lawnmower_yaw(lawnmower(poly, altitude, spacing, heading)), cfg)
+    return Plan("survey", kp, traj, region=poly, spacing=float(spacing))
