@@ -21,7 +21,7 @@ UAV = [18.5, -3.0, 15.0]
 
 def test_base_circle_off_is_the_authors_plan() -> None:
     cfg = dataclasses.replace(MotionConfig(), base_circle=False)
-    plan = plan_mapping(CYL, UAV, cfg, HFOV, VFOV)
+    plan = plan_mapping(CYL, UAV, cfg, HFOV, VFOV, ground_z=0.0)
     circles = mapping_circles(CYL, cfg, VFOV, 0.0)
     assert plan.n_circles == len(circles)
     # start, the circles' way points, the closing point: the circles exactly as the heights rule puts them
@@ -31,7 +31,7 @@ def test_base_circle_off_is_the_authors_plan() -> None:
 
 def test_base_circle_first_with_the_gimbal_up() -> None:
     cfg = MotionConfig()
-    plan = plan_mapping(CYL, UAV, cfg, HFOV, VFOV, start_depression=math.radians(60))
+    plan = plan_mapping(CYL, UAV, cfg, HFOV, VFOV, start_depression=math.radians(60), ground_z=0.0)
     authors = mapping_circles(CYL, cfg, VFOV, 0.0)
     w = cfg.waypoints_per_circle
     assert plan.n_circles == len(authors) + 1
@@ -61,7 +61,20 @@ def test_ground_clearance_raises_the_base_circle() -> None:
     assert base_circle_z(CYL, cfg, ground_z=-3.0) == pytest.approx(1.0)
     # a base circle that would not be below the authors' first circle is left out
     high = dataclasses.replace(cfg, base_circle_height=10.0)
-    assert plan_mapping(CYL, UAV, high, HFOV, VFOV).n_circles == len(mapping_circles(CYL, cfg, VFOV))
+    n_authors = len(mapping_circles(CYL, cfg, VFOV))
+    assert plan_mapping(CYL, UAV, high, HFOV, VFOV, ground_z=0.0).n_circles == n_authors
+    # high ground under the circle lifts it (1.2 + 0.8 m)
+    plan = plan_mapping(CYL, UAV, cfg, HFOV, VFOV, ground_z=1.2)
+    assert plan.n_circles == n_authors + 1 and plan.keypoints[1, 2] == pytest.approx(2.0)
+
+
+def test_no_base_circle_without_a_known_ground() -> None:
+    """An estimated b-cylinder's bottom can be a metre under the ground: no low circle without a ground height."""
+    cfg = MotionConfig()
+    plan = plan_mapping(CYL, UAV, cfg, HFOV, VFOV)
+    assert plan.n_circles == len(mapping_circles(CYL, cfg, VFOV))
+    assert plan.gimbal is not None and np.allclose(plan.gimbal, math.radians(45.0))
+    assert plan.keypoints[1:, 2].min() > CYL.z_min + 2.0
 
 
 def test_coverage_takes_each_views_own_depression() -> None:

@@ -28,7 +28,8 @@ ITEM_KEYS = {"autoContinue", "command", "doJumpId", "frame", "params", "type"}
 
 @pytest.fixture(scope="module")
 def mapping_plan():  # type: ignore[no-untyped-def]
-    return plan_mapping(CYL, [18.5, -3.0, 15.0], MotionConfig(), math.radians(60), math.radians(46.8), target_id=7)
+    return plan_mapping(CYL, [18.5, -3.0, 15.0], MotionConfig(), math.radians(60), math.radians(46.8), target_id=7,
+                        ground_z=0.0)
 
 
 def test_heading_convention() -> None:

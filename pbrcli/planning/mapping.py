@@ -87,7 +87,10 @@ def mapping_circles(cyl: BCylinder, cfg: MotionConfig, vfov: float | None = None
 
 
 def base_circle_z(cyl: BCylinder, cfg: MotionConfig, ground_z: float | None = None) -> float:
-    """Height (m) of the base circle: ``z_min + base_circle_height``, at least ``ground_z + base_clearance``."""
+    """Height (m) of the base circle: ``z_min + base_circle_height``, at least ``ground_z + base_clearance``.
+
+    ``ground_z`` (m) is the highest ground under the circle.
+    """
     z = cyl.z_min + cfg.base_circle_height
     if ground_z is not None and np.isfinite(ground_z):
         z = max(z, float(ground_z) + cfg.base_clearance)
@@ -105,11 +108,16 @@ def circles_with_base(cyl: BCylinder, cfg: MotionConfig, vfov: float | None = No
     authors' heights and depression no view sees the rock's underside near
     the contact, whose surface faces steeply down; a view from about a metre
     above the bottom, looking nearly level, does. The base circle is left out
-    when it would not be below the first authors' circle.
+    when it would not be below the first authors' circle, and when the
+    ground under the circle is not known (``ground_z`` None): a b-cylinder
+    estimated from the points tracker can reach a metre below the ground
+    (measured in a closed-loop simulation: its bottom 0.99 m low, which put
+    the circle 1.5 cm above the ground), so a circle this low is flown only
+    with a ground height to keep clear of.
     """
     circles = mapping_circles(cyl, cfg, vfov, start_azimuth)
     mapping = math.radians(cfg.mapping_depression_deg)
-    if not cfg.base_circle:
+    if not cfg.base_circle or ground_z is None or not np.isfinite(ground_z):
         return circles, [mapping] * len(circles)
     z_b = base_circle_z(cyl, cfg, ground_z)
     if z_b >= circles[0][0, 2] - 1e-6:

@@ -158,9 +158,10 @@ def plan_mapping(cyl: BCylinder, uav_position: ArrayLike, cfg: MotionConfig, hfo
     radius at its altitude, then down. Circles start on the UAV's azimuth
     from the axis; the last circle is
     closed (a key point back at its start) so every circle is flown whole.
-    With ``cfg.base_circle`` the lowest circle is the base circle
-    (:func:`~pbrcli.planning.mapping.circles_with_base`, above ``ground_z`` m
-    by the clearance when the ground is known). ``gimbal`` holds each key
+    With ``cfg.base_circle`` and a known ground (``ground_z``, m: the highest
+    ground under the circles) the lowest circle is the base circle
+    (:func:`~pbrcli.planning.mapping.circles_with_base`, at least the
+    clearance above the ground); without a ground the plan is the authors'. ``gimbal`` holds each key
     point's depression (rad): the circle's, and ``start_depression`` (rad;
     default the first circle's) at the UAV's position, so the gimbal turns
     during the approach. ``hfov`` / ``vfov`` (rad) are the camera's fields of

@@ -23,6 +23,7 @@ runs (:meth:`Flight.append`) from the motion supervisor's plans.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -125,17 +126,28 @@ def _trajectory_start(traj: Trajectory) -> tuple[FloatArray, float]:
     return p[0], float(yaw[0])
 
 
+def ground_under_circle(cyl: BCylinder, radius: float, ground: Callable[[FloatArray], FloatArray],
+                        n: int = 72) -> float:
+    """The highest ground (m) on the circle of ``radius`` m around the b-cylinder's axis (``n`` samples)."""
+    a = 2.0 * np.pi * np.arange(n) / n
+    xy = np.column_stack([cyl.centre[0] + radius * np.cos(a), cyl.centre[1] + radius * np.sin(a)])
+    return float(np.max(ground(xy)))
+
+
 def scripted_flight(cfg: Config, camera: CameraModel, region: FloatArray, home: tuple[float, float],
                     altitude: float, targets: list[tuple[int, FloatArray, BCylinder]],
                     spacing: float | None = None, search: bool = True, estimation: bool = True,
-                    mapping: bool = True) -> Flight:
+                    mapping: bool = True, ground: Callable[[FloatArray], FloatArray] | None = None) -> Flight:
     """The scripted survey: take-off, search, estimation and mapping of each target, landing.
 
     ``region`` (K, 2) m is the survey polygon, ``home`` the take-off point
     (on the ground, z = 0), ``altitude`` m the search altitude (local z),
     ``targets`` the (id, centre (3,) m, b-cylinder) of each PBR to visit,
     ``spacing`` the lawn-mower line spacing (m; None derives it from the
-    camera footprint and ``cfg.motion.side_overlap``).
+    camera footprint and ``cfg.motion.side_overlap``), ``ground`` the terrain
+    height (m) at (N, 2) points: the mapping plans keep the base circle
+    clear of the highest ground under it (without it there is no base
+    circle, see :func:`~pbrcli.planning.mapping.circles_with_base`).
     """
     m = cfg.motion
     flight = Flight()
@@ -162,8 +174,10 @@ def scripted_flight(cfg: Config, camera: CameraModel, region: FloatArray, home: 
             flight.append(ESTIMATION, plan.trajectory, tid)
             pos, yaw = flight.end_state()
         if mapping:
+            ground_z = None if ground is None else ground_under_circle(cyl, cyl.radius + m.r_m, ground)
             plan = plan_mapping(cyl, pos, m, math.radians(cfg.camera.hfov_deg), camera.vfov, target_id=tid,
-                                uav_yaw=yaw, start_depression=math.radians(cfg.camera.depression_deg))
+                                uav_yaw=yaw, start_depression=math.radians(cfg.camera.depression_deg),
+                                ground_z=ground_z)
             assert plan.gimbal is not None
             flight.append(MAPPING, plan.trajectory, tid, (plan.keypoint_times(), plan.gimbal))
             pos, yaw = flight.end_state()

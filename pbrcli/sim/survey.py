@@ -134,7 +134,7 @@ def flight_for(world: World, cfg: Config, camera: CameraModel, truth: dict[str, 
         cyl = BCylinder((c["centre"][0], c["centre"][1]), c["z_min"], c["z_max"], c["radius"])
         targets.append((int(p["id"]), cyl.centre_3d, cyl))
     return scripted_flight(cfg, camera, region, world.home, altitude, targets, f["line_spacing"],
-                           f["search"], f["estimation"], f["mapping"])
+                           f["search"], f["estimation"], f["mapping"], ground=world.heightfield.height_at)
 
 
 def gimbal_transforms(cfg: Config, topics: Topics, depression: FloatArray) -> tuple[Transform, FloatArray]:
