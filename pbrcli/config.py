@@ -141,6 +141,10 @@ class MotionConfig:
     base_depression_deg: float = _p(15.0, "gimbal depression below the horizon on the base circle", -90.0, 90.0, "deg")
     base_clearance: float = _p(0.8, "the base circle stays at least this high above the ground, where the ground "
                                "height is known", 0.0, 100.0, "m")
+    resume_rewind: float = _p(
+        1.0, "after an estimation or mapping, the search resumes this many footprint depths (the image's "
+        "ground footprint along the track) back along the lawn-mower line it left, so that rocks in view "
+        "when it left are seen again over a whole pass; 0 resumes where it was left", 0.0, 10.0)
     v_max: float = _p(1.0, "maximum speed of the trajectory", 0.0, 100.0, "m/s", lo_open=True)
     a_max: float = _p(1.0, "maximum acceleration of the trajectory", 0.0, 100.0, "m/s^2", lo_open=True)
     trajectory_degree: int = _p(9, "degree of the minimum-snap polynomial pieces (paper: 10th)", 9, 15)

@@ -76,6 +76,57 @@ def test_flight_takes_off_searches_flies_a_plan_and_resumes_where_it_left_the_la
     assert all(r["t_end"] >= r["t_start"] for r in fl.records(t4))
 
 
+def _leave_and_resume(fl: DecisionFlight, t: float, away: float = 30.0) -> tuple[float, float]:
+    """Leave the lawn-mower at ``t`` for a hover of ``away`` s, resume; return (tau left, tau resumed at)."""
+    here = fl.setpoint(t)
+    fl.decide(MotionDecision(t, MotionState.SEARCH, MotionState.ESTIMATION, 1, "target converging"), t)
+    left = fl.search_tau
+    fl.setpoint(t + away)
+    fl.decide(MotionDecision(t + away, MotionState.ESTIMATION, MotionState.SEARCH, 1, "dropped", True), t + away)
+    assert fl.kind == TRANSIT and np.linalg.norm(fl.current.sample(fl.current.t_start)[:3] - here[:3]) < 1e-6
+    return left, fl.search_tau
+
+
+def test_search_resumes_the_rewind_back_along_its_line_never_before_the_line_nor_the_last_resume() -> None:
+    cfg = Config()
+    cam = CameraModel.from_fov(160, 120, 60.0)
+    region = np.array([[-30.0, -4.0], [30.0, -4.0], [30.0, 4.0], [-30.0, 4.0]])
+    survey = plan_survey(region, 6.0, cfg.motion, cam, math.radians(cfg.camera.depression_deg), spacing=4.0)
+    fl = DecisionFlight(cfg, survey.trajectory, (-30.0, -8.0), 6.0, T0, rewind=10.0)
+    t = _run_until(fl, T0, T0 + 30.0)
+    while fl.kind != SEARCH:
+        t = _run_until(fl, t, t + 1.0)
+    p = lambda tau: survey.trajectory.sample(np.array([tau]))[0][0]  # noqa: E731
+    start = p(0.0)  # the first line's start (-30, -2)
+    assert np.allclose(start, [-30.0, -2.0, 6.0])
+    t = _run_until(fl, t, t + 40.0)
+    tau_a, resumed_a = _leave_and_resume(fl, t)
+    # 10 m back along the line (on it: same y, x 10 m smaller), heading unchanged.
+    assert np.allclose(p(tau_a) - p(resumed_a), [10.0, 0.0, 0.0], atol=1e-6)
+    # Back on the lawn-mower after the hop; 5 s later a second interruption, 5 m past the first resume:
+    # the rewind stops at the first resume point (the search always progresses).
+    t = fl.current.t_end
+    fl.setpoint(t + 1e-6)
+    assert fl.kind == SEARCH
+    t = _run_until(fl, t, t + 5.0)
+    tau_b, resumed_b = _leave_and_resume(fl, t)
+    assert resumed_b == pytest.approx(resumed_a) and tau_b > tau_a - 10.0
+    # Interrupted 3 m into the line after a restart: never before the line's start.
+    fl2 = DecisionFlight(cfg, survey.trajectory, (-30.0, -8.0), 6.0, T0, rewind=10.0)
+    t = _run_until(fl2, T0, T0 + 30.0)
+    while fl2.kind != SEARCH:
+        t = _run_until(fl2, t, t + 0.1)
+    while np.linalg.norm(fl2.setpoint(t)[:3] - start) < 3.0:
+        t += 0.1
+    _, resumed = _leave_and_resume(fl2, t)
+    assert np.allclose(p(resumed), start, atol=1e-6)
+    # rewind 0: exactly where it was left, as before.
+    fl3 = DecisionFlight(cfg, survey.trajectory, (-30.0, -8.0), 6.0, T0)
+    t = _run_until(fl3, T0, T0 + 80.0)
+    left, resumed = _leave_and_resume(fl3, t)
+    assert resumed == left
+
+
 def test_the_pipeline_is_fed_exactly_what_a_reader_reads_back(tmp_path: Path) -> None:
     fed: list[tuple[str, float, Any]] = []
 

@@ -152,3 +152,4 @@ def test_footprint_depth_of_the_default_camera() -> None:
     assert footprint_depth(cam, 15.0, math.radians(60.0)) == pytest.approx(18.475, abs=1e-3)
     with pytest.raises(PlanError):
         footprint_depth(cam, 15.0, math.radians(20.0))  # the top row above the horizon
+

@@ -50,6 +50,7 @@ from pbrcli.io.tf import MountStream
 from pbrcli.io.writer import LogWriter
 from pbrcli.pipeline.replay import ListSink, Replay, build_replay
 from pbrcli.pipeline.source import BODY_FRAMES
+from pbrcli.planning.lawnmower import footprint_depth
 from pbrcli.planning.plans import plan_survey
 from pbrcli.sim.closed_loop_flight import DecisionFlight
 from pbrcli.sim.closed_loop_truth import write_closed_loop_truth
@@ -221,7 +222,8 @@ def run_closed_loop(sc: Scenario, cfg: Config, log_path: str | Path, truth_path:
     altitude = float(fl["altitude"]) if fl["altitude"] is not None else cfg.motion.search_altitude
     survey = plan_survey(region, altitude, cfg.motion, camera, math.radians(cfg.camera.depression_deg),
                          fl["line_spacing"])
-    flight = DecisionFlight(cfg, survey.trajectory, world.home, altitude, T0)
+    rewind = cfg.motion.resume_rewind * footprint_depth(camera, altitude, math.radians(cfg.camera.depression_deg))
+    flight = DecisionFlight(cfg, survey.trajectory, world.home, altitude, T0, rewind)
 
     n_max = int(math.ceil(max_flight_s * R)) + 1  # the log ends there even if the UAV is still flying
     err_rng = np.random.default_rng([sc.seed, 20])

@@ -9,9 +9,21 @@ motion supervisor switches what it flies:
   trajectory, started at the decision's log time ``plan.t_start``); at the
   plan's end the UAV hovers there until the supervisor decides again (it
   decides from the logged positions, as in replay);
-- to search: a straight hop back to where the lawn-mower was left, then the
-  rest of the lawn-mower from there; once it is done, the return home and
-  the landing.
+- to search: a straight hop back to the lawn-mower ``rewind`` metres before
+  where it was left (re-visiting: see below), then the rest of the
+  lawn-mower from there; once it is done, the return home and the landing.
+
+Re-visiting. Targets are generated only while searching, and a target
+needs six keyframe updates (about 9 m of flight along a line at a 1.5 m
+keyframe distance) before it can become converging. A rock that was in the
+camera's footprint when the UAV left the line for another target lost its
+track during the other target's estimation and mapping (it was
+deregistered as missing), and resuming exactly where the line was left
+shows it again only over what remains of the footprint ahead of it. So the
+search resumes ``rewind`` metres back along the line it left (the
+footprint's depth along the track, by default), but never before that
+line's start, nor before the point where the previous resume began, so that
+the search always progresses.
 
 A mapping decision without a plan (no b-cylinder could be fitted) is flown
 as one estimation circle round the target's centre, the full sweep the
@@ -34,6 +46,7 @@ from pbrcli.config import Config
 from pbrcli.planning.errors import PlanError
 from pbrcli.planning.minsnap import Trajectory
 from pbrcli.planning.plans import plan_estimation
+from pbrcli.planning.survey_path import line_start_before
 from pbrcli.sim.flight import ESTIMATION, LAND, MAPPING, SEARCH, TAKEOFF, TRANSIT, goto
 
 FloatArray = NDArray[np.float64]
@@ -92,15 +105,23 @@ class DecisionFlight:
         Search altitude (m, local z).
     t0 : float
         Log time of the take-off (s).
+    rewind : float
+        How far back along its line (m) the search resumes after an
+        interruption (module docstring); 0 resumes where it was left.
     """
 
     def __init__(self, cfg: Config, survey: Trajectory, home: tuple[float, float], altitude: float,
-                 t0: float) -> None:
+                 t0: float, rewind: float = 0.0) -> None:
+        if not (rewind >= 0 and math.isfinite(rewind)):
+            raise ValueError(f"rewind must be a finite distance >= 0 m, got {rewind}")
         self.cfg = cfg
         self.survey = survey
         self.home = np.array([home[0], home[1], 0.0])
         self.altitude = float(altitude)
+        self.rewind = float(rewind)
         self.search_tau = 0.0  # s along the lawn-mower already flown
+        self._left_search = False  # search_tau was set on leaving the lawn-mower (not yet rewound)
+        self._resumed_tau = 0.0  # where the last resumed search began (s along the lawn-mower)
         self.search_done = False
         self.landed = False
         self.segments: list[FlownSegment] = []
@@ -136,6 +157,7 @@ class DecisionFlight:
         cur = self.current
         if cur.kind == SEARCH:  # leaving the lawn-mower: remember where
             self.search_tau = min(cur.offset + t - cur.t_start, self.survey.duration)
+            self._left_search = True
         here = self._last
         tid = decision.target_id
         if to == "search":
@@ -193,8 +215,35 @@ class DecisionFlight:
     def _resume_search(self, t: float, here: FloatArray) -> None:
         if self.search_done:
             self._go_home(t, here)
-        else:
-            self._start(self._hop(TRANSIT, t, here, self._search_point()))
+            return
+        if self._left_search:
+            self.search_tau = self._rewound(self.search_tau)
+            self._resumed_tau = self.search_tau
+            self._left_search = False
+        self._start(self._hop(TRANSIT, t, here, self._search_point()))
+
+    def _rewound(self, tau: float) -> float:
+        """The lawn-mower time (s) ``rewind`` m back along the line flown at ``tau`` (s).
+
+        Bounded below by the line's start and by the previous resume point;
+        the distance is measured straight (a survey line is straight), found
+        by bisection since it grows monotonically back along the line.
+        """
+        lo = max(line_start_before(self.survey, tau), self._resumed_tau)
+        if self.rewind <= 0 or tau <= lo:
+            return tau
+        p_tau = self.survey.derivative(np.array([tau]))[0, :3]
+
+        def back(x: float) -> float:
+            return float(np.linalg.norm(self.survey.derivative(np.array([x]))[0, :3] - p_tau))
+
+        if back(lo) <= self.rewind:
+            return lo
+        a, b = lo, tau  # back(a) > rewind >= back(b)
+        for _ in range(50):
+            m = 0.5 * (a + b)
+            a, b = (m, b) if back(m) > self.rewind else (a, m)
+        return b
 
     def _go_home(self, t: float, here: FloatArray) -> None:
         above = np.array([self.home[0], self.home[1], self.altitude, here[3]])
