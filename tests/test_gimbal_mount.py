@@ -22,6 +22,7 @@ from pbrcli.geometry.mount import (
 )
 from pbrcli.geometry.se3 import make_transform
 from pbrcli.io.logs import open_log
+from pbrcli.io.messages import to_transforms
 from pbrcli.io.roles import find_roles
 from pbrcli.io.tf import read_mount
 from pbrcli.pipeline.frames import FrameAssembler
@@ -141,3 +142,29 @@ def test_replay_records_the_gimbal_mount(tmp_path: Path) -> None:
     assert info["mount"]["depression_deg"] == pytest.approx([30.0, 60.0])
     assert np.allclose(info["T_b_c"], _gimbal(60.0), atol=1e-9)  # the first (default) mount
     assert res.info["mount"]["source"] == "tf"
+
+
+def test_a_live_mount_stream_gives_the_logged_mount(tmp_path: Path) -> None:
+    """The closed loop's live replay and a later replay of its log use bit-identical mounts at the frame stamps."""
+    from pbrcli.io.tf import MountStream
+
+    stamps = 100.0 + np.arange(0.0, 40.0, 1 / 30)
+    degrees = np.clip(60.0 - 2.0 * (stamps - 110.0), 15.0, 60.0)  # a slew from 60 to 15 deg
+    log_path = _write_gimbal_log(tmp_path / "g.bag", stamps, degrees)
+    with open_log(log_path) as log:
+        roles = find_roles(log.topics)
+        offline = read_mount(log, roles.tf_static, roles.tf, "camera_color_optical_frame", ["base_link"]).track
+        static = [tr for m in log.messages([roles.tf_static]) for tr in to_transforms(m.decode())]
+        stream = MountStream(static, "camera_color_optical_frame", ["base_link"])
+        live, ts = [], []
+        for k, m in enumerate(log.messages([roles.tf])):
+            trs = to_transforms(m.decode())
+            stream.add(trs, m.log_time)
+            if k % 10 == 0:  # frames come at a third of the pose rate
+                track = stream.track()
+                assert track is not None
+                live.append(track.at([trs[0].t])[0])
+                ts.append(trs[0].t)
+    assert offline is not None
+    assert np.array_equal(np.array(live), offline.at(ts))
+    assert np.degrees(offline.depression([105.0, 120.0, 139.0])) == pytest.approx([60.0, 40.0, 15.0])
