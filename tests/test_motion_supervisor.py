@@ -142,6 +142,23 @@ def test_duplicate_of_a_mapped_target_is_not_mapped_again() -> None:
     assert sup.duplicates == {4: 1}
 
 
+def test_target_under_estimation_converging_on_a_mapped_rock_is_not_mapped_again() -> None:
+    # Closed loop, blender_field: a second target 0.73 m from a mapped one was estimated, converged
+    # and mapped again, because the duplicate rule was checked only for targets waiting in the queue.
+    sup = MotionSupervisor(MotionConfig(), end_detection="reported")
+    sup.step(1.0, {1: "converged"}, UAV, CENTRES, {1: CYL})
+    sup.mapping_done(2.0)
+    near = dict(CENTRES) | {5: [20.6, 0.4, 1.1]}
+    assert trans(sup.step(3.0, {5: "converging"}, UAV, near)) == [(S, E, 5)]
+    d = sup.step(4.0, {5: "converged"}, UAV, near, {5: CYL})
+    assert trans(d) == [(E, S, 5)] and "mapped target 1" in d[0].reason and not d[0].drop_target
+    assert sup.duplicates == {5: 1} and 5 not in sup.mapped and sup.state is S
+    # A converged target far from every mapped one is still mapped from estimation.
+    far = dict(CENTRES) | {6: [25.0, 0.0, 1.0]}
+    sup.step(5.0, {6: "converging"}, UAV, far)
+    assert trans(sup.step(6.0, {6: "converged"}, UAV, far, {6: CYL})) == [(E, M, 6)]
+
+
 def test_mapping_without_b_cylinder_still_decided() -> None:
     sup = MotionSupervisor(MotionConfig(), end_detection="reported")
     d = sup.step(1.0, {1: "converged"}, UAV, CENTRES)

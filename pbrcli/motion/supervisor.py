@@ -21,7 +21,8 @@ step, takes the oldest converged target for mapping, else the oldest
 converging target for estimation. The target under estimation keeps
 precedence: other targets converging meanwhile wait in their queue. A
 converged target whose centre lies within ``duplicate_radius`` of a target
-this supervisor mapped is not mapped again.
+this supervisor mapped is not mapped again, whether it waits in the queue or
+is the target under estimation (the UAV then resumes search).
 
 When phases end. A simulated flight knows: it calls :meth:`estimation_done`
 and :meth:`mapping_done` (``end_detection="reported"``). A replayed log has
@@ -265,6 +266,13 @@ class MotionSupervisor:
         assert tid is not None and self._phase is not None
         st = self.targets.get(tid)
         if st == "converged":
+            dup = self._is_duplicate(tid)
+            if dup is not None:
+                # The duplicate rule holds for the target under estimation too: a second target on a
+                # rock already mapped (e.g. from a false box beside it) must not be mapped again.
+                self.duplicates[tid] = dup
+                return [self._go(t, MotionState.SEARCH, tid, f"target converged within "
+                                 f"{self.duplicate_radius:g} m of mapped target {dup}: not mapped again")]
             return [self._start_mapping(t, tid, "target converged")]
         if st in ("deregistered", "mapped"):
             return [self._go(t, MotionState.SEARCH, tid, f"target {st}")]
