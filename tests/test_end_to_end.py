@@ -154,7 +154,9 @@ def test_report_gives_alpha_within_3_degrees_for_every_pbr(chain: Chain) -> None
 
     The base circle makes the base visible (base band 98 %), so the report
     analyses the rock instead of refusing it ("no base", before the gimbal).
-    The margin is thin and flight-dependent (docs/end-to-end.md): the
+    Measured on this log: 14.1 deg in one run of this test, 16.8 deg in
+    `make demo` (the true 14.0; runs are not bit-reproducible). The margin is
+    thin and flight-dependent (docs/end-to-end.md): the
     fusion fills the wedge between the rock's underside and its seat, which
     widens the contact and raises alpha (a flight with the base circle
     0.26 m lower gave 17.3 deg against the true 14.0).
