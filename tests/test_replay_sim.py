@@ -69,7 +69,8 @@ def test_replay_of_a_simulated_survey_finds_the_pbr_and_it_converges(simulated: 
         assert min(np.hypot(*(np.array(t["centre"][:2]) - c[:2])) for c in pbrs) < 1.0
     s = run.info["summary"]
     assert s["frames_used"] == s["detection_messages"] and not s["bad_messages"]
-    assert run.info["T_b_c_source"] == "tf_static" and run.info["ground_z"] is not None
+    # the simulated camera is on a gimbal: its mount comes from /tf (docs/simulator.md)
+    assert run.info["T_b_c_source"] == "tf" and run.info["mount"]["dynamic"] and run.info["ground_z"] is not None
     # targets not over a PBR ended deregistered
     for t in run.targets:
         if min(np.hypot(*(np.array(t["centre"][:2]) - c[:2])) for c in pbrs) > 1.5:
