@@ -53,14 +53,18 @@ def point_spacing(points: FloatArray, sample: int = 3000) -> float:
 
 
 def fit_ground_plane(candidates: FloatArray, tolerance: float, rng: np.random.Generator,
-                     max_slope_deg: float = 30.0, iterations: int = 256) -> GroundPlane | None:
+                     max_slope_deg: float = 30.0, iterations: int = 256,
+                     max_below: float | None = None, below_margin: float = 0.1) -> GroundPlane | None:
     """RANSAC plane through ``candidates`` (N, 3), refined by least squares on its inliers.
 
     Each trial plane goes through three random candidates; planes steeper
     than ``max_slope_deg`` are discarded (a rock face is not ground); the
     plane with most points within ``tolerance`` (m) wins and is refitted as
-    the SVD plane of its inliers, twice. ``None`` when no plane has at least
-    three inliers.
+    the SVD plane of its inliers, twice. With ``max_below`` (a fraction),
+    trial planes with more than that share of the candidates lying more than
+    ``below_margin`` (m) below them are discarded first: the ground is the
+    lowest surface, not a terrace of a pedestal's skirt. ``None`` when no
+    plane has at least three inliers.
     """
     pts = np.asarray(candidates, dtype=float)
     if len(pts) < 3:
@@ -76,7 +80,12 @@ def fit_ground_plane(candidates: FloatArray, tolerance: float, rng: np.random.Ge
     if len(normal) == 0:
         return None
     offset = -np.einsum("ij,ij->i", normal, base)
-    counts = (np.abs(pts @ normal.T + offset) <= tolerance).sum(axis=0)
+    heights = pts @ normal.T + offset
+    counts = (np.abs(heights) <= tolerance).sum(axis=0)
+    if max_below is not None:
+        counts = np.where((heights < -below_margin).mean(axis=0) <= max_below, counts, -1)
+        if counts.max() < 0:
+            return None
     best = int(np.argmax(counts))
     n, d = normal[best], float(offset[best])
     for _ in range(2):
@@ -89,6 +98,22 @@ def fit_ground_plane(candidates: FloatArray, tolerance: float, rng: np.random.Ge
         d = float(-n @ centre)
     n_in = int((np.abs(pts @ n + d) <= tolerance).sum())
     return GroundPlane(normal=n, offset=d, n_inliers=n_in)
+
+
+def lower_envelope(points: FloatArray, cell: float) -> NDArray[np.intp]:
+    """Indices of the lowest point in each occupied ``cell`` x ``cell`` (m) column of ``points`` (N, 3).
+
+    Seen from above, a column over open terrain holds terrain; one over a
+    rock or a pedestal's flank holds its lowest seen point, well above the
+    terrain only where the ground under it is hidden. Sorted by index, so the
+    result does not depend on the input's order beyond the points themselves.
+    """
+    keys = np.floor(points[:, :2] / cell).astype(np.int64)
+    order = np.lexsort((points[:, 2], keys[:, 1], keys[:, 0]))
+    k = keys[order]
+    first = np.ones(len(k), dtype=bool)
+    first[1:] = (k[1:] != k[:-1]).any(axis=1)
+    return np.sort(order[first])
 
 
 def component_labels(points: FloatArray, link: float) -> NDArray[np.int32]:

@@ -53,6 +53,7 @@ from pbrcli.analysis.ground import (
     find_neck,
     fit_ground_plane,
     largest_component,
+    lower_envelope,
     point_spacing,
     top_component,
     width_profile,
@@ -148,29 +149,15 @@ class Segmenter:
         # The standing body is one connected part; high terrain up a slope is another.
         standing = standing[largest_component(pts[standing], self.link_factor * spacing)]
         r_rock = float(radial[standing].max())
-        ring = (radial >= r_rock) & (radial <= r_rock + self.ground_radius)
-        if ring.sum() < 30:
-            ring = radial <= r_rock + self.ground_radius
-        ground = fit_ground_plane(pts[ring], half, rng)
-        if ground is None or ground.n_inliers < 30:
-            return Segmentation("no_ground", "no ground plane found around the rock "
-                                f"(ring {r_rock:.2f}..{r_rock + self.ground_radius:.2f} m from the axis)",
-                                axis, spacing, ground)
+        ground, why = self._ring_ground(pts, radial, r_rock, spacing, axis, rng)
+        if ground is None:
+            # The crop may hold no terrain ring beyond the standing body (a wide pedestal,
+            # terrain rising into the body on a slope): take the terrain wherever it is seen.
+            ground = self._envelope_ground(pts, axis, rng)
+        if ground is None:
+            return Segmentation("no_ground", why, axis, spacing, None)
         h = ground.height(pts)
         ground_mask = h <= half
-        # The rock stands on the ground: little of what is near may lie well below it.
-        near = radial <= r_rock + self.ground_radius
-        below = float(np.mean(h[near] < -max(3.0 * self.tol, 0.1)))
-        if below > 0.1:
-            return Segmentation("no_ground", f"the best ground plane near the rock has {100 * below:.0f} % of the "
-                                "points well below it: no ground surface around the rock", axis, spacing, ground)
-        # The ground must be a surface around the rock, not a band of its own sides.
-        outside = (np.abs(h) <= half) & (radial > r_rock + max(3.0 * spacing, 2.0 * self.tol))
-        sectors = np.unique(np.floor((np.arctan2(*(pts[outside, :2] - axis).T[::-1]) + np.pi) / (np.pi / 6)))
-        if outside.sum() < 30 or len(sectors) < 4:
-            return Segmentation("no_ground", f"no ground surface around the rock ({int(outside.sum())} ground "
-                                f"points beyond {r_rock:.2f} m from the axis, {len(sectors)} of 12 sectors)",
-                                axis, spacing, ground)
         above_idx = np.flatnonzero(~ground_mask)
         if len(above_idx) < self.min_points // 4:
             return Segmentation("too_sparse", f"only {len(above_idx)} points stand above the ground",
@@ -230,6 +217,63 @@ class Segmenter:
         return Segmentation("ok", "", axis, spacing, ground, ground_mask, rock_mask, pedestal_mask,
                             contact_mask, contact_z, on_pedestal, contact_xy, seat)
 
+    def _ring_ground(self, pts: FloatArray, radial: FloatArray, r_rock: float, spacing: float,
+                     axis: FloatArray, rng: np.random.Generator) -> tuple[GroundPlane | None, str]:
+        """The ground plane in the ring ``r_rock .. r_rock + ground_radius`` around the axis, or why none."""
+        half = 0.5 * self.tol
+        ring = (radial >= r_rock) & (radial <= r_rock + self.ground_radius)
+        if ring.sum() < 30:
+            ring = radial <= r_rock + self.ground_radius
+        ground = fit_ground_plane(pts[ring], half, rng)
+        if ground is None or ground.n_inliers < 30:
+            return None, ("no ground plane found around the rock "
+                          f"(ring {r_rock:.2f}..{r_rock + self.ground_radius:.2f} m from the axis)")
+        h = ground.height(pts)
+        # The rock stands on the ground: little of what is near may lie well below it.
+        near = radial <= r_rock + self.ground_radius
+        below = float(np.mean(h[near] < -max(3.0 * self.tol, 0.1)))
+        if below > 0.1:
+            return None, (f"the best ground plane near the rock has {100 * below:.0f} % of the "
+                          "points well below it: no ground surface around the rock")
+        # The ground must be a surface around the rock, not a band of its own sides.
+        outside = (np.abs(h) <= half) & (radial > r_rock + max(3.0 * spacing, 2.0 * self.tol))
+        n_sectors = _sectors(pts[outside, :2], axis)
+        if outside.sum() < 30 or n_sectors < 4:
+            return None, (f"no ground surface around the rock ({int(outside.sum())} ground "
+                          f"points beyond {r_rock:.2f} m from the axis, {n_sectors} of 12 sectors)")
+        return ground, ""
+
+    def _envelope_ground(self, pts: FloatArray, axis: FloatArray, rng: np.random.Generator) -> GroundPlane | None:
+        """The ground as the lowest surface of the whole cloud, seen from above.
+
+        RANSAC (band ``tol / 2``) over the lower envelope (lowest point per
+        5 cm column, :func:`lower_envelope`), refusing planes with more than
+        5 % of the envelope more than ``max(3 tol, 0.1 m)`` below them (a
+        pedestal's skirt or a terrace is not the ground). It must surround the
+        rock: at least 30 open inlier columns (nothing in them more than
+        ``max(3 tol, 0.1 m)`` above the plane: not the foot of a wall) in at
+        least 4 of 12 sectors of 30 degrees around the axis. A knob under the rock is thereby part of the body
+        (the rock on top of it is found at the neck), not the ground.
+        """
+        env = lower_envelope(pts, 0.05)
+        if len(env) < 30:
+            return None
+        ground = fit_ground_plane(pts[env], 0.5 * self.tol, rng, max_below=0.05,
+                                  below_margin=max(3.0 * self.tol, 0.1))
+        if ground is None or ground.n_inliers < 30:
+            return None
+        h = ground.height(pts)
+        # Open ground: a column whose lowest point is on the plane and whose highest is
+        # near it too (a rock's or a pedestal's wall stands in its columns, cropped or not).
+        _, column = np.unique(np.floor(pts[:, :2] / 0.05).astype(np.int64), axis=0, return_inverse=True)
+        column = column.ravel()
+        top = np.full(int(column.max()) + 1, -np.inf)
+        np.maximum.at(top, column, h)
+        on = env[(np.abs(h[env]) <= 0.5 * self.tol) & (top[column[env]] <= max(3.0 * self.tol, 0.1))]
+        if len(on) < 30 or _sectors(pts[on, :2], axis) < 4:
+            return None
+        return ground
+
     def _pedestal_below(self, pts: FloatArray, above: BoolArray, body: NDArray[np.intp], slice_h: float,
                         rng: np.random.Generator) -> tuple[GroundPlane, NDArray[np.intp]] | None:
         """The top plane of a separate pedestal under a floating body, and the pedestal's points.
@@ -263,6 +307,13 @@ class Segmenter:
             if abs(float(top.z_at(centre)) - neck_z) <= 2.0 * slice_h:
                 return top
         return GroundPlane(np.array([0.0, 0.0, 1.0]), -neck_z, 0)
+
+
+def _sectors(xy: FloatArray, axis: FloatArray) -> int:
+    """How many of 12 sectors of 30 degrees around ``axis`` hold at least one of the points ``xy``."""
+    if len(xy) == 0:
+        return 0
+    return len(np.unique(np.floor((np.arctan2(*(xy - axis).T[::-1]) + np.pi) / (np.pi / 6))))
 
 
 def _collinear(xy: FloatArray) -> bool:
