@@ -141,6 +141,9 @@ class MotionConfig:
     base_depression_deg: float = _p(15.0, "gimbal depression below the horizon on the base circle", -90.0, 90.0, "deg")
     base_clearance: float = _p(0.8, "the base circle stays at least this high above the ground, where the ground "
                                "height is known", 0.0, 100.0, "m")
+    survey_run_in: float = _p(
+        0.0, "each lawn-mower line starts this many footprint depths before the region, so that rocks near "
+        "a line's start get a whole pass of the forward-looking camera (0: lines start at the region)", 0.0, 10.0)
     resume_rewind: float = _p(
         1.0, "after an estimation or mapping, the search resumes this many footprint depths (the image's "
         "ground footprint along the track) back along the lawn-mower line it left, so that rocks in view "

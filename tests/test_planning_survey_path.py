@@ -16,7 +16,12 @@ from pbrcli.planning.errors import PlanError
 from pbrcli.planning.lawnmower import footprint_depth, lawnmower, lawnmower_yaw
 from pbrcli.planning.minsnap import Trajectory
 from pbrcli.planning.plans import plan_survey
-from pbrcli.planning.survey_path import lawnmower_trajectory, line_start_before, straight_line
+from pbrcli.planning.survey_path import (
+    lawnmower_trajectory,
+    line_start_before,
+    straight_line,
+    with_run_in,
+)
 
 
 def _smooth_and_within(tr: Trajectory, cfg: MotionConfig) -> None:
@@ -153,3 +158,16 @@ def test_footprint_depth_of_the_default_camera() -> None:
     with pytest.raises(PlanError):
         footprint_depth(cam, 15.0, math.radians(20.0))  # the top row above the horizon
 
+
+
+def test_run_in_moves_each_line_start_back_along_its_line_only() -> None:
+    region = np.array([[0.0, 0.0], [40.0, 0.0], [40.0, 20.0], [0.0, 20.0]])
+    path = lawnmower_yaw(lawnmower(region, 10.0, 10.0))
+    ran = with_run_in(path, 7.5)
+    # Line 1 east from (0, 5): starts at (-7.5, 5); line 2 west from (40, 15): starts at (47.5, 15); ends unchanged.
+    assert np.allclose(ran[:, :2], [[-7.5, 5.0], [40.0, 5.0], [47.5, 15.0], [0.0, 15.0]])
+    assert np.allclose(ran[:, 2:], path[:, 2:])
+    assert np.array_equal(with_run_in(path, 0.0), path)
+    cam = CameraModel.from_fov(640, 480, 60.0)
+    on = plan_survey(region, 15.0, MotionConfig(survey_run_in=1.0), cam, math.radians(60.0))
+    assert on.keypoints[0, 0] == pytest.approx(-footprint_depth(cam, 15.0, math.radians(60.0)))

@@ -24,10 +24,16 @@ from pbrcli.planning.bcylinder import BCylinder
 from pbrcli.planning.coverage import Coverage, coverage
 from pbrcli.planning.errors import PlanError
 from pbrcli.planning.estimation import estimation_circle, yaw_towards
-from pbrcli.planning.lawnmower import check_polygon, footprint_spacing, lawnmower, lawnmower_yaw
+from pbrcli.planning.lawnmower import (
+    check_polygon,
+    footprint_depth,
+    footprint_spacing,
+    lawnmower,
+    lawnmower_yaw,
+)
 from pbrcli.planning.mapping import circles_with_base
 from pbrcli.planning.minsnap import Trajectory, concatenate, min_snap_trajectory
-from pbrcli.planning.survey_path import lawnmower_trajectory
+from pbrcli.planning.survey_path import lawnmower_trajectory, with_run_in
 
 FloatArray = NDArray[np.float64]
 
@@ -227,10 +233,15 @@ def plan_survey(region: ArrayLike, altitude: float, cfg: MotionConfig, camera: C
     looking ``depression`` rad below the horizon with ``cfg.side_overlap``.
     Each line is flown straight at its heading, with a turn in place and a
     straight crossing between lines
-    (:func:`~pbrcli.planning.survey_path.lawnmower_trajectory`).
+    (:func:`~pbrcli.planning.survey_path.lawnmower_trajectory`); with
+    ``cfg.survey_run_in`` each line starts that many footprint depths
+    (:func:`~pbrcli.planning.lawnmower.footprint_depth`) before the region.
     """
     poly = check_polygon(region)
     if spacing is None:
         spacing = footprint_spacing(camera, altitude, depression, cfg.side_overlap)
-    kp, traj = lawnmower_trajectory(lawnmower_yaw(lawnmower(poly, altitude, spacing, heading)), cfg)
+    path = lawnmower_yaw(lawnmower(poly, altitude, spacing, heading))
+    if cfg.survey_run_in > 0:
+        path = with_run_in(path, cfg.survey_run_in * footprint_depth(camera, altitude, depression))
+    kp, traj = lawnmower_trajectory(path, cfg)
     return Plan("survey", kp, traj, region=poly, spacing=float(spacing))

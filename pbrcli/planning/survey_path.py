@@ -96,6 +96,26 @@ def straight_line(start: ArrayLike, end: ArrayLike, yaw: float, cfg: MotionConfi
     return Trajectory(breaks, coeffs, kp, v_max, a_max, w_max, v, acc, w)
 
 
+def with_run_in(path: ArrayLike, run_in: float) -> FloatArray:
+    """The lawn-mower path (N, 4) with each line's start moved ``run_in`` m back along the line.
+
+    A forward-looking camera sees the ground from the footprint's near edge
+    to its far one ahead of the UAV; a rock less than the footprint's depth
+    from a line's start is already inside the footprint when the line starts,
+    and gets a shorter pass than the rest. Starting each line one footprint
+    depth earlier gives every point of the region a whole pass.
+    """
+    p = np.array(path, dtype=float)
+    if run_in <= 0:
+        return p
+    for i in range(0, len(p) - 1, 2):
+        d = p[i + 1, :3] - p[i, :3]
+        n = float(np.linalg.norm(d))
+        if n > 1e-9:
+            p[i, :3] -= run_in * d / n
+    return p
+
+
 def lawnmower_trajectory(path: ArrayLike, cfg: MotionConfig) -> tuple[FloatArray, Trajectory]:
     """Key points (M, 4) and trajectory of a lawn-mower path (N, 4) x, y, z (m), yaw (rad) of line ends.
 
