@@ -45,7 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from pbrcli.analysis.contact import clip_to_seat_hole, extrapolate_contact, flat_seat_points
 from pbrcli.analysis.ground import (
@@ -250,9 +250,10 @@ class Segmenter:
         5 cm column, :func:`lower_envelope`), refusing planes with more than
         5 % of the envelope more than ``max(3 tol, 0.1 m)`` below them (a
         pedestal's skirt or a terrace is not the ground). It must surround the
-        rock: at least 30 open inlier columns (nothing in them more than
-        ``max(3 tol, 0.1 m)`` above the plane: not the foot of a wall) in at
-        least 4 of 12 sectors of 30 degrees around the axis. A knob under the rock is thereby part of the body
+        rock: at least 30 inlier columns more than 0.1 m from any column whose
+        lowest point is more than ``max(3 tol, 0.1 m)`` above the plane (not
+        the foot of a wall cropped above the ground) in at least 4 of 12
+        sectors of 30 degrees around the axis. A knob under the rock is thereby part of the body
         (the rock on top of it is found at the neck), not the ground.
         """
         env = lower_envelope(pts, 0.05)
@@ -262,14 +263,14 @@ class Segmenter:
                                   below_margin=max(3.0 * self.tol, 0.1))
         if ground is None or ground.n_inliers < 30:
             return None
-        h = ground.height(pts)
-        # Open ground: a column whose lowest point is on the plane and whose highest is
-        # near it too (a rock's or a pedestal's wall stands in its columns, cropped or not).
-        _, column = np.unique(np.floor(pts[:, :2] / 0.05).astype(np.int64), axis=0, return_inverse=True)
-        column = column.ravel()
-        top = np.full(int(column.max()) + 1, -np.inf)
-        np.maximum.at(top, column, h)
-        on = env[(np.abs(h[env]) <= 0.5 * self.tol) & (top[column[env]] <= max(3.0 * self.tol, 0.1))]
+        h = ground.height(pts[env])
+        # Ground away from any raised column: the lowest points of a wall cropped above its
+        # foot fit a plane too, but only right beside the columns the wall rises in.
+        raised = pts[env[h > max(3.0 * self.tol, 0.1)], :2]
+        on = env[np.abs(h) <= 0.5 * self.tol]
+        if len(raised):
+            far, _ = cKDTree(raised).query(pts[on, :2], k=1)
+            on = on[far > 0.1]
         if len(on) < 30 or _sectors(pts[on, :2], axis) < 4:
             return None
         return ground
