@@ -57,6 +57,7 @@ from pbrcli.sim.closed_loop_truth import write_closed_loop_truth
 from pbrcli.sim.detector import boxes_from_hits, score_detections
 from pbrcli.sim.detector_per_pbr import PerPbrDetectorModel
 from pbrcli.sim.flight import ESTIMATION, MAPPING
+from pbrcli.sim.outputs import default_truth_path, whole_outputs
 from pbrcli.sim.render import RgbdRenderer
 from pbrcli.sim.scenario import Scenario
 from pbrcli.sim.survey import (
@@ -350,13 +351,15 @@ def simulate_closed_loop(sc: Scenario, cfg: Config, log_path: str | Path, truth_
                          fmt: str = "ros1", seed: int | None = None, precision: float | None = None,
                          recall: float | None = None, progress: Callable[[float, float], None] | None = None
                          ) -> ClosedLoopResult:
-    """:func:`run_closed_loop` with the defaults of ``pbrmap simulate`` (truth beside the log, seed override)."""
+    """:func:`run_closed_loop` with the defaults of ``pbrmap simulate`` (truth beside the log, seed override).
+
+    A run that does not finish leaves none of its outputs (:func:`~pbrcli.sim.outputs.whole_outputs`).
+    """
     import dataclasses
 
     if seed is not None:
         sc = dataclasses.replace(sc, seed=seed)
     log_path = Path(log_path)
-    if truth_path is None:
-        base = log_path.name.split(".")[0] or "log"
-        truth_path = log_path.parent / f"{base}.truth.json"
-    return run_closed_loop(sc, cfg, log_path, truth_path, fmt, precision, recall, progress)
+    truth_path = default_truth_path(log_path) if truth_path is None else Path(truth_path)
+    with whole_outputs(log_path, truth_path):
+        return run_closed_loop(sc, cfg, log_path, truth_path, fmt, precision, recall, progress)

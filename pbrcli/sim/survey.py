@@ -39,6 +39,7 @@ from pbrcli.io.atomic import atomic_open, atomic_path, write_json
 from pbrcli.planning.bcylinder import BCylinder
 from pbrcli.sim.detector import DetectorModel, boxes_from_hits, score_detections
 from pbrcli.sim.flight import ESTIMATION, MAPPING, Flight, scripted_flight
+from pbrcli.sim.outputs import default_truth_path, whole_outputs
 from pbrcli.sim.render import RgbdRenderer
 from pbrcli.sim.scenario import Scenario
 from pbrcli.sim.shapes import Mesh
@@ -335,13 +336,15 @@ def _write_truth(truth: dict[str, Any], world: World, flight: Flight, log_path: 
 def simulate(sc: Scenario, cfg: Config, log_path: str | Path, truth_path: str | Path | None = None,
              fmt: str = "ros1", seed: int | None = None, precision: float | None = None,
              recall: float | None = None, progress: Callable[[int, int], None] | None = None) -> SurveyResult:
-    """:func:`run_survey` with the defaults of ``pbrmap simulate`` (truth beside the log, seed override)."""
+    """:func:`run_survey` with the defaults of ``pbrmap simulate`` (truth beside the log, seed override).
+
+    A run that does not finish leaves none of its outputs (:func:`~pbrcli.sim.outputs.whole_outputs`).
+    """
     import dataclasses
 
     if seed is not None:
         sc = dataclasses.replace(sc, seed=seed)
     log_path = Path(log_path)
-    if truth_path is None:
-        base = log_path.name.split(".")[0] or "log"
-        truth_path = log_path.parent / f"{base}.truth.json"
-    return run_survey(sc, cfg, log_path, truth_path, fmt, precision, recall, progress)
+    truth_path = default_truth_path(log_path) if truth_path is None else Path(truth_path)
+    with whole_outputs(log_path, truth_path):
+        return run_survey(sc, cfg, log_path, truth_path, fmt, precision, recall, progress)
