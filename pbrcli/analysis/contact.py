@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -108,3 +108,36 @@ def clip_to_seat_hole(contact_xy: FloatArray, seat_xy: FloatArray, sectors: int 
     sc = (np.floor((np.arctan2(dc[:, 1], dc[:, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int)) % sectors
     scale = np.minimum(1.0, hole[sc] / np.maximum(rc, 1e-12))
     return np.asarray(c + dc * scale[:, None])
+
+
+def narrowest_slice(rock_xy: FloatArray, rock_h: FloatArray, slice_h: float, top: float,
+                    min_points: int = 20, drop: float = 0.85) -> float | None:
+    """Bottom height (m above the seat) of the rock's narrowest slice near the seat, if it is a neck.
+
+    A fused surface (a TSDF) closes the narrow wedge between a rock's
+    underside and its seat a voxel or two above the seat, so the rock's
+    lowest slices widen out to the seat's width instead of narrowing to the
+    contact. The rock points with ``0 <= h < top`` are cut into slices of
+    ``slice_h``; each slice with at least ``min_points`` points has width
+    ``sqrt(area of its convex hull)``. When the narrowest such slice is
+    narrower than ``drop`` times the lowest one, the slices under it are the
+    wedge and its bottom height is returned; otherwise ``None`` (the band at
+    the seat is the contact).
+    """
+    edges = np.arange(0.0, top + 1e-9, slice_h)
+    widths, bottoms = [], []
+    for lo in edges[:-1]:  # a dozen slices
+        m = (rock_h >= lo) & (rock_h < lo + slice_h)
+        if m.sum() < min_points:
+            continue
+        try:
+            widths.append(float(np.sqrt(ConvexHull(rock_xy[m]).volume)))
+        except QhullError:
+            continue
+        bottoms.append(float(lo))
+    if len(widths) < 2:
+        return None
+    k = int(np.argmin(widths))
+    if k == 0 or widths[k] >= drop * widths[0]:
+        return None
+    return bottoms[k]

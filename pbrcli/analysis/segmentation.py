@@ -47,7 +47,12 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from pbrcli.analysis.contact import clip_to_seat_hole, extrapolate_contact, flat_seat_points
+from pbrcli.analysis.contact import (
+    clip_to_seat_hole,
+    extrapolate_contact,
+    flat_seat_points,
+    narrowest_slice,
+)
 from pbrcli.analysis.ground import (
     GroundPlane,
     find_neck,
@@ -113,12 +118,16 @@ class Segmenter:
     extrapolate : bool
         Move the contact points down the rock's flanks to the contact plane
         (:func:`extrapolate_contact`) instead of taking them where they are.
+    wedge_band : float
+        Height (m) above the seat searched for a neck over a fused wedge
+        (:func:`narrowest_slice`); 0 turns the search off.
     """
 
     def __init__(self, contact_tolerance: float = 0.03, ground_radius: float = 1.0,
                  neck_ratio: float = 0.75, min_points: int = 200, max_base_gap: float = 0.10,
-                 link_factor: float = 3.0, extrapolate: bool = True) -> None:
+                 link_factor: float = 3.0, extrapolate: bool = True, wedge_band: float = 0.15) -> None:
         self.extrapolate = extrapolate
+        self.wedge_band = wedge_band
         self.tol = contact_tolerance
         self.ground_radius = ground_radius
         self.neck_ratio = neck_ratio
@@ -206,9 +215,18 @@ class Segmenter:
             return Segmentation("no_base", f"{n_contact} contact points within {self.tol} m: no contact area",
                                 axis, spacing, ground, ground_mask, rock_mask, pedestal_mask, contact_mask,
                                 contact_z, on_pedestal, None, seat)
+        neck_h = None
+        if self.wedge_band > 0:
+            neck_h = narrowest_slice(pts[rock_mask, :2], base[rock_mask], max(spacing, self.tol / 3.0),
+                                     self.wedge_band)
+        if neck_h is not None:
+            # The band at the seat is a fused wedge: the contact is the rock's neck above it,
+            # carried down the flank to the seat.
+            contact_mask = rock_mask & (base >= neck_h) & (base < neck_h + max(spacing, self.tol / 3.0))
         contact_xy = pts[contact_mask, :2]
         if self.extrapolate:
-            fit = rock_mask & (base <= max(self.tol, low + half) + 3.0 * self.tol)
+            lo_fit = 0.0 if neck_h is None else neck_h
+            fit = rock_mask & (base >= lo_fit) & (base <= max(self.tol, low + half, lo_fit) + 3.0 * self.tol)
             contact_xy = extrapolate_contact(pts[fit, :2], base[fit], contact_xy, base[contact_mask])
         band = ~rock_mask & (np.abs(base) <= half)
         support = pts[pedestal_mask & band, :2] if on_pedestal else None
