@@ -91,7 +91,10 @@ def convex_hull_mesh(points: FloatArray) -> tuple[FloatArray, IntArray]:
 
 
 def poisson_mesh(points: FloatArray, spacing: float, depth: int = 7) -> tuple[FloatArray, IntArray]:
-    """Open3D screened Poisson surface of ``points`` with normals pointing away from their centroid."""
+    """Open3D screened Poisson surface of ``points`` with normals pointing away from their centroid.
+
+    Run on one thread so that the same points give the same mesh on every run.
+    """
     import open3d as o3d
 
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
@@ -101,7 +104,10 @@ def poisson_mesh(points: FloatArray, spacing: float, depth: int = 7) -> tuple[Fl
     flip = np.einsum("ij,ij->i", normals, points - points.mean(axis=0)) < 0
     normals[flip] *= -1
     pcd.normals = o3d.utility.Vector3dVector(normals)
-    mesh, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=depth, linear_fit=True)
+    # One thread: Open3D's multi-threaded Poisson sums in a varying order, and the volume and
+    # centre of mass (so alpha) then differ in the 8th digit between runs of the same cloud.
+    mesh, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=depth, linear_fit=True,
+                                                                        n_threads=1)
     return np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.triangles, dtype=np.int64)
 
 
