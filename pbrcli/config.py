@@ -92,7 +92,7 @@ class PointsConfig:
         True, "derive the generation depth range from the height above ground and the camera's view "
         "of the box (falls back to depth_min..depth_max when the ground height is unknown)")
     n_pts_fraction: float = _p(0.1, "N_pts = n_pts_fraction * m: fewer points inside a box reject the pair", 0.0, 1.0)
-    keyframe_translation: float = _p(1.5, "a new keyframe needs the camera to move more than this", 0.0, 1000.0, "m")
+    keyframe_translation: float = _p(1.0, "a new keyframe needs the camera to move more than this", 0.0, 1000.0, "m")
     keyframe_yaw_deg: float = _p(30.0, "... or to turn more than this in yaw", 0.0, 360.0, "deg")
     noise_std: float = _p(0.1, "isotropic Gaussian noise added to the points before each update", 0.0, 100.0, "m")
     w1: float = _p(0.2, "weight of the Gaussian term N(p; c_x, S_x) in the observation model", 0.0, 1.0)

@@ -234,7 +234,7 @@ def test_same_seed_same_result_other_seed_other_result() -> None:
 
 
 def test_keyframes_need_translation_or_yaw() -> None:
-    cfg = dataclasses.replace(PointsConfig(), m=500)
+    cfg = dataclasses.replace(PointsConfig(), m=500, keyframe_translation=1.5)  # the authors' 1.5 m
     wide = CameraModel.from_fov(640, 480, 100.0)  # the rock stays in view through the turns
     tracker = PointsTracker(cfg, np.random.default_rng(6))
     eye = np.array([0.0, -10.0, 8.0])
