@@ -5,7 +5,9 @@ warm-up, and asserts nothing about time. Side by side in the same run: the
 planned trajectory (a stop where the approach meets the circles, and
 time-balancing re-solves) with its cost (the
 planning time they cost and the flight time they save), against one
-unbalanced snap curve through every key point. Run with
+unbalanced snap curve through every key point; for the survey, the
+straight-line lawn-mower (pbrcli/planning/survey_path.py) against one snap
+curve through its densified key points, the survey path before. Run with
 ``make bench`` or ``python tests/benchmarks/bench_planning.py``.
 """
 
@@ -82,14 +84,14 @@ def test_survey_one_square_kilometre() -> None:
     print(f"\nsurvey of 1 km^2 at {CFG.search_altitude:g} m, spacing {spacing:.2f} m: "
           f"{len(path) // 2} lines, {len(kp)} key points (load average {os.getloadavg()[0]:.1f})")
     _row("lawn-mower key points alone", *_times(lambda: lawnmower(KM2, CFG.search_altitude, spacing), 20))
-    _row("whole survey plan (lawn-mower + trajectory, 4 re-solves)",
+    _row("whole survey plan (straight lines, turns in place)",
          *_times(lambda: plan_survey(KM2, CFG.search_altitude, CFG, CAM, math.radians(60.0)), 3))
     yr = math.radians(CFG.yaw_rate_max_deg)
-    _row("  the trajectory without balancing (one solve)",
+    _row("  one snap curve through the key points (the former survey path)",
          *_times(lambda: min_snap_trajectory(kp, CFG.v_max, CFG.a_max, 9, yr, refine=0), 3))
     sv = plan_survey(KM2, CFG.search_altitude, CFG, CAM, math.radians(60.0))
     plain = min_snap_trajectory(kp, CFG.v_max, CFG.a_max, 9, yr, refine=0)
-    print(f"  flight time: balanced {sv.duration / 3600:.2f} h, unbalanced {plain.duration / 3600:.2f} h "
+    print(f"  flight time: straight lines {sv.duration / 3600:.2f} h, one snap curve {plain.duration / 3600:.2f} h "
           f"(ratio {plain.duration / sv.duration:.2f}); path length "
           f"{np.sum(np.linalg.norm(np.diff(kp[:, :3], axis=0), axis=1)) / 1000:.1f} km")
 
