@@ -152,9 +152,18 @@ def test_ctrl_c_in_other_commands_is_one_line_and_130(sim: faults.SimLog, tmp_pa
         code, _, err, t = faults.run_pbrmap(ref_args, 300)
         assert code == 0, err
         took = min(took, t)
-    code, _, err, sent = faults.run_and_signal(args, 0.6 * took, signal.SIGINT)
-    assert sent, "the command ended before the signal: make the delay shorter"
-    _check_interrupted(code, err, sent, signal.SIGINT, out)
+    # On a loaded machine a run can be faster than the reference was: a signal that lands after the
+    # work (the command finished) is tried again earlier; what an interrupted run leaves is then checked.
+    for share in (0.6, 0.4, 0.25):
+        code, _, err, sent = faults.run_and_signal(args, share * took, signal.SIGINT)
+        outcome = _check_interrupted(code, err, sent, signal.SIGINT, out)
+        if outcome == "interrupted":
+            break
+        if command == "simulate":  # finished: the whole set is there; clear it for the next try
+            assert (out / "again.truth.json").is_file() and (out / "again.bag").is_file()
+            shutil.rmtree(out)
+            out.mkdir()
+    assert outcome == "interrupted", "every try ended before the signal"
     if command == "simulate":
         assert not any(out.iterdir()), list(out.iterdir())  # no half log, no truth of a log that is not there
     else:

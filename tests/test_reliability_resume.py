@@ -85,16 +85,26 @@ def test_sigint_to_reconstruct_alone_stops_its_workers_too(tmp_path: Path,
 
     probe = tmp_path / "probe"
     shutil.copytree(run, probe)
+    probe_src = tmp_path / "unreconstructed"
+    shutil.copytree(run, probe_src)
     flags = ["-q", "-j", "2", "--set", "reconstruction.refine_poses=false"]
     t_start = time.time()
     code, _, err, _ = faults.run_and_signal(["reconstruct", str(probe), *flags], 600.0, signal.SIGINT)
     assert code == 0, err[-800:]
-    delay = max(0.45 * (time.time() - t_start), 1.5)
-    t0 = time.time()
-    code, _, err, sent = faults.run_and_signal(["reconstruct", str(run), *flags], delay, signal.SIGINT,
-                                               group=False)
-    signalled = t0 + delay
-    assert sent, "reconstruct ended before the signal"
+    took = time.time() - t_start
+    # A loaded machine's run times vary: a signal that lands after the work (exit 0: it came while
+    # the interpreter was finishing) is tried again earlier, on a fresh copy of the RUN.
+    for share in (0.45, 0.3, 0.2):
+        shutil.rmtree(run)
+        shutil.copytree(probe_src, run)
+        delay = max(share * took, 1.5)
+        t0 = time.time()
+        code, _, err, sent = faults.run_and_signal(["reconstruct", str(run), *flags], delay, signal.SIGINT,
+                                                   group=False)
+        signalled = t0 + delay
+        if sent and code != 0:
+            break
+    assert sent and code != 0, "every try ended before the signal"
     assert code == 130 and err.strip().splitlines()[-1] == "pbrmap: interrupted", err[-800:]
     late = [str(p) for p in run.rglob("reconstruction.json")
             if p.stat().st_mtime > signalled + 1.0 and json.loads(p.read_text()).get("status") == "ok"]
