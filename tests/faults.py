@@ -438,8 +438,11 @@ def run_and_signal(args: Sequence[str], delay_s: float, sig: int, timeout: float
     """
     full_env = dict(os.environ, **(env or {}))
     full_env.setdefault("PYTHONHASHSEED", "0")
+    # A shell starts background jobs with SIGINT ignored, and Python then installs no handler:
+    # the command would rightly ignore the Ctrl-C. Give it the default, as a terminal would.
     proc = subprocess.Popen([*PBRMAP, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=full_env, start_new_session=True)
+                            env=full_env, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     sent = False
     try:
         proc.wait(timeout=delay_s)

@@ -24,6 +24,10 @@ from pbrcli.errors import OutputError
 def _explain(exc: OSError) -> str:
     if exc.errno == errno.ENOSPC:
         return "no space left on the device"
+    if exc.errno is None and " requested and " in str(exc) and str(exc).endswith(" written"):
+        # numpy's writers report a short fwrite without an errno ("6000 requested and 4064
+        # written"): on a local file that is the device filling up.
+        return f"no space left on the device ({exc})"
     if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
         return "permission denied (read-only folder?)"
     return exc.strerror or str(exc)
