@@ -178,6 +178,8 @@ class ReconstructionConfig:
     outlier_std_ratio: float = _p(2.0, "standard-deviation ratio of the statistical outlier filter", 0.0, 100.0, lo_open=True)
     min_frames: int = _p(5, "a target with fewer usable frames is not reconstructed", 1, 100000)
     color_depth_max_dt: float = _p(0.02, "colour and depth frames pair when their stamps differ by at most this", 0.0, 10.0, "s")
+    reproducible: bool = _p(True, "reconstruct each target in a worker process pinned to one CPU, so that two runs "
+                            "give the same clouds bit for bit (Open3D's multi-threaded reductions do not)")
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pbrcli.cli import main
-from pbrcli.config import Config, config_to_toml
+from pbrcli.config import Config, ReconstructionConfig, config_to_toml
 from pbrcli.data import Image, PoseStamped
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.se3 import invert, make_transform, matrix_to_quat
@@ -144,6 +144,27 @@ def test_reconstruct_run_end_to_end(good_run: Path) -> None:
     assert again[1].status == "skipped" and again[2].status == "failed"
 
 
+def test_two_reconstructions_are_identical_bit_for_bit(tmp_path: Path) -> None:
+    """Pinned workers (the default): two runs, one worker or two, give the same files byte for byte.
+
+    Without the pinning Open3D's multi-threaded reductions make every run
+    differ (measured on this RUN: three in-process runs, three different
+    dense clouds).
+    """
+    import shutil
+
+    (tmp_path / "a").mkdir()
+    run = make_run(tmp_path / "a")
+    twin = Path(shutil.copytree(run.parent, tmp_path / "b")) / run.name
+    reconstruct_run(run, Config(), n_jobs=1, progress=False)
+    reconstruct_run(twin, Config(), n_jobs=2, progress=False)
+    for name in ("dense.ply", "compact.ply", "compact.laz"):
+        assert (run / "reconstructions/1" / name).read_bytes() == (twin / "reconstructions/1" / name).read_bytes(), name
+    reports = [json.loads((r / "reconstructions/1/reconstruction.json").read_text()) for r in (run, twin)]
+    assert reports[0]["pose_corrections"] == reports[1]["pose_corrections"]
+    assert (run / "points/1.npy").read_bytes() == (twin / "points/1.npy").read_bytes()
+
+
 def test_cli_exit_status_and_summary(good_run: Path, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:
         main(["reconstruct", str(good_run), "--quiet", "-j", "1"])
@@ -237,8 +258,9 @@ def test_interrupted_run_leaves_nothing_trusted(tmp_path: Path, monkeypatch: pyt
         raise KeyboardInterrupt
 
     monkeypatch.setattr(target_mod, "write_laz", interrupted)
+    in_process = Config(reconstruction=ReconstructionConfig(reproducible=False))  # the patch reaches no worker
     with pytest.raises(KeyboardInterrupt):
-        reconstruct_run(run, Config(), n_jobs=1, progress=False)
+        reconstruct_run(run, in_process, n_jobs=1, progress=False)
     out = run / "reconstructions" / "1"
     assert not is_complete(out) and not (out / "reconstruction.json").exists()
     assert not list(run.rglob("*.tmp-pbrmap"))  # no half file under any name

@@ -5,7 +5,16 @@ built from the RUN (mapping spans from the motion decisions, log topics,
 camera, T_b_c, configuration) and run by :func:`~pbrcli.reconstruction.target.reconstruct_target`
 in a worker process (``spawn``: Open3D and fork do not mix). A worker
 reports its progress through a queue to the parent, which draws one tqdm bar
-per target. When every worker is done, the parent, the only writer of the
+per target. With ``reconstruction.reproducible`` (the default) every target
+runs in a worker, even with ``--jobs 1``, and each worker is pinned to one
+CPU before it first uses Open3D: Open3D's CPU kernels reduce over TBB
+threads in an order that changes from run to run, and RGB-D odometry
+amplifies the last-bit differences through the pose graph (measured on the
+sample: poses 2 mm apart, clouds up to 0.11 m, alpha 11.9 vs 16.9 deg).
+oneTBB sizes its thread pool from the process's CPU affinity when it
+starts, so a pinned worker runs every kernel on one thread, in one order.
+Workers take distinct CPUs, so parallel targets still use every core.
+When every worker is done, the parent, the only writer of the
 RUN's shared files, replaces each reconstructed target's points by its
 compact cloud (``points/<id>.npy``), sets its state to mapped in
 targets.json and adds the ``target_state`` event to events.jsonl.
@@ -104,11 +113,23 @@ def _on_sigterm(signum: int, frame: Any) -> None:
     os.kill(os.getpid(), signal.SIGTERM)
 
 
-def _init_worker() -> None:
+def _init_worker(cpus: Sequence[int] | None = None, counter: Any = None) -> None:
     # Ctrl-C at a terminal reaches the whole process group: only the parent handles it,
     # and stops the workers with SIGTERM, so a worker never prints a traceback of its own.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _on_sigterm)
+    if cpus and counter is not None and hasattr(os, "sched_setaffinity"):
+        with counter.get_lock():
+            k = counter.value
+            counter.value += 1
+        os.sched_setaffinity(0, {cpus[k % len(cpus)]})
+
+
+def usable_cpus() -> list[int]:
+    """The CPUs this process may run on (all of them where the OS has no affinity call)."""
+    if hasattr(os, "sched_getaffinity"):
+        return sorted(os.sched_getaffinity(0))
+    return list(range(os.cpu_count() or 1))
 
 
 def _worker(job: TargetJob, queue: Any) -> dict[str, Any]:
@@ -164,12 +185,18 @@ def _bar_progress(bars: _Bars, tid: int) -> Callable[[str, int, int], None]:
     return progress
 
 
-def run_jobs(jobs: Sequence[TargetJob], n_jobs: int, progress: bool) -> list[dict[str, Any]]:
-    """Run the jobs, ``n_jobs`` processes at a time (1: in this process); reports in job order."""
+def run_jobs(jobs: Sequence[TargetJob], n_jobs: int, progress: bool, pinned: bool = True) -> list[dict[str, Any]]:
+    """Run the jobs, ``n_jobs`` processes at a time; reports in job order.
+
+    ``pinned``: every job runs in a worker process pinned to one CPU (see the
+    module text). Otherwise one job or ``n_jobs <= 1`` runs in this process.
+    """
     bars = _Bars([j.target_id for j in jobs], progress)
     reports: dict[int, dict[str, Any]] = {}
     try:
-        if n_jobs <= 1 or len(jobs) <= 1:
+        if not jobs:
+            pass
+        elif not pinned and (n_jobs <= 1 or len(jobs) <= 1):
             for job in jobs:
                 reports[job.target_id] = reconstruct_target(job, _bar_progress(bars, job.target_id))
                 bars.update(job.target_id, str(reports[job.target_id]["status"]), 1, 1)
@@ -190,8 +217,10 @@ def run_jobs(jobs: Sequence[TargetJob], n_jobs: int, progress: bool) -> list[dic
                 th = threading.Thread(target=pump, daemon=True)
                 th.start()
                 try:
-                    with ProcessPoolExecutor(max_workers=min(n_jobs, len(jobs)), mp_context=ctx,
-                                             initializer=_init_worker) as pool:
+                    cpus = usable_cpus() if pinned else None
+                    with ProcessPoolExecutor(max_workers=max(1, min(n_jobs, len(jobs))), mp_context=ctx,
+                                             initializer=_init_worker,
+                                             initargs=(cpus, ctx.Value("i", 0))) as pool:
                         futures = {pool.submit(_worker, job, queue): job for job in jobs}
                         try:
                             for fut in as_completed(futures):
@@ -299,7 +328,7 @@ def reconstruct_run(run_path: str | Path, cfg: Config, method: str | None = None
         else:
             todo.append(job)
     n = n_jobs if n_jobs is not None else (os.cpu_count() or 1)
-    reports = run_jobs(todo, n, progress)
+    reports = run_jobs(todo, n, progress, pinned=cfg.reconstruction.reproducible)
     update_run(run, done + list(reports))
     for job, rep in zip(todo, reports, strict=True):
         outcomes[job.target_id] = _outcome(job, rep)
