@@ -82,3 +82,28 @@ def test_transforms() -> None:
     assert np.allclose(transform_points(invert(T), transform_points(T, pts)), pts)
     assert yaw_of(T[:3, :3]) == pytest.approx(np.radians(30))
     assert wrap_angle(3 * np.pi) == pytest.approx(-np.pi)
+
+
+def test_slerp_is_one_function_for_one_pair_and_for_many() -> None:
+    """The replay's pose interpolation and the gimbal track share it: a pair and a batch agree,
+    the angle grows linearly with the fraction, and a tiny angle does not divide by zero."""
+    from scipy.spatial.transform import Rotation
+
+    from pbrcli.geometry.se3 import quat_to_matrix
+
+    rng = np.random.default_rng(3)
+    q0, q1 = Rotation.random(50, random_state=4).as_quat(), Rotation.random(50, random_state=5).as_quat()
+    s = rng.uniform(0, 1, 50)
+    batch = slerp(q0, q1, s)
+    for k in range(50):
+        assert np.allclose(slerp(q0[k], q1[k], s[k]), batch[k], atol=1e-12)
+    # angle from q0 is s times the whole angle (the short way)
+    whole = (Rotation.from_quat(q0).inv() * Rotation.from_quat(q1)).magnitude()
+    part = (Rotation.from_quat(q0).inv() * Rotation.from_quat(batch)).magnitude()
+    assert np.allclose(part, s * whole, atol=1e-9)
+    tiny = Rotation.from_rotvec([1e-9, 0, 0]).as_quat()
+    mid = slerp(np.array([0, 0, 0, 1.0]), tiny, 0.5)
+    assert np.all(np.isfinite(mid)) and np.isclose(np.linalg.norm(mid), 1.0)
+    # the written-out rotation matrix matches scipy's, batched and single
+    assert np.allclose(quat_to_matrix(q0), Rotation.from_quat(q0).as_matrix(), atol=1e-12)
+    assert np.allclose(quat_to_matrix(2.0 * q0[0]), Rotation.from_quat(q0[0]).as_matrix(), atol=1e-12)

@@ -18,9 +18,8 @@ from pbrcli.geometry.mount import (
     chain_mount,
     gimbal_mount,
     invert_track,
-    matrices_to_quat,
 )
-from pbrcli.geometry.se3 import make_transform
+from pbrcli.geometry.se3 import make_transform, matrix_to_quat
 from pbrcli.io.logs import open_log
 from pbrcli.io.messages import to_transforms
 from pbrcli.io.roles import find_roles
@@ -85,7 +84,7 @@ def _write_gimbal_log(path: Path, stamps: np.ndarray, degrees: np.ndarray, with_
 
     def extra(w: object) -> None:
         w.write_tf_static("/tf_static", [Transform(100.0, "camera_gimbal_link", "camera_color_optical_frame",  # type: ignore[attr-defined]
-                                                   np.zeros(3), matrices_to_quat(R_g_c[None])[0])], t=100.0)
+                                                   np.zeros(3), matrix_to_quat(R_g_c[None])[0])], t=100.0)
         if not with_tf:
             return
         for t, d in zip(stamps, degrees, strict=True):

@@ -13,7 +13,7 @@ import bisect
 from collections.abc import Sequence
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
@@ -85,14 +85,27 @@ class PoseInterpolator:
         return p, slerp(self._q[i], self._q[j], a)
 
 
-def slerp(q0: FloatArray, q1: FloatArray, a: float) -> FloatArray:
-    """Spherical linear interpolation between unit quaternions (x, y, z, w), ``a`` in [0, 1]."""
-    d = float(np.dot(q0, q1))
-    if d < 0:
-        q1, d = -q1, -d
-    if d > 0.9995:
-        q = q0 + a * (q1 - q0)
-        return np.asarray(q / np.linalg.norm(q))
-    theta = np.arccos(d)
-    s = np.sin(theta)
-    return np.asarray((np.sin((1 - a) * theta) * q0 + np.sin(a * theta) * q1) / s)
+def slerp(q0: ArrayLike, q1: ArrayLike, s: ArrayLike) -> FloatArray:
+    """Spherical linear interpolation of unit quaternions x, y, z, w at fractions ``s`` in [0, 1].
+
+    ``q(s) = sin((1 - s) theta) / sin(theta) q0 + sin(s theta) / sin(theta) q1``
+    with ``cos(theta) = |q0 . q1|`` (``q1`` negated when the dot product is
+    negative: the short way); linear, then renormalised, when theta is below
+    1e-6 rad, where ``sin(theta)`` would divide by nearly zero. Quaternions
+    are (4,) or (N, 4), fractions a scalar or (N,); the result has the shape
+    of the quaternions.
+    """
+    a0, a1 = np.asarray(q0, dtype=float), np.asarray(q1, dtype=float)
+    single = a0.ndim == 1
+    a0, a1 = a0.reshape(-1, 4), a1.reshape(-1, 4)
+    f = np.broadcast_to(np.asarray(s, dtype=float).reshape(-1), (len(a0),))[:, None]
+    d = np.sum(a0 * a1, axis=1)
+    a1 = np.where((d < 0)[:, None], -a1, a1)
+    theta = np.arccos(np.clip(np.abs(d), 0.0, 1.0))[:, None]
+    small = theta < 1e-6
+    sin_t = np.where(small, 1.0, np.sin(theta))
+    w0 = np.where(small, 1.0 - f, np.sin((1.0 - f) * theta) / sin_t)
+    w1 = np.where(small, f, np.sin(f * theta) / sin_t)
+    out = w0 * a0 + w1 * a1
+    out = out / np.linalg.norm(out, axis=1, keepdims=True)
+    return np.asarray(out[0] if single else out)

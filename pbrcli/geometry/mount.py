@@ -25,56 +25,10 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from pbrcli.geometry.interpolate import slerp
+from pbrcli.geometry.se3 import matrix_to_quat, quat_to_matrix
+
 FloatArray = NDArray[np.float64]
-
-
-def quat_to_matrices(q: FloatArray) -> FloatArray:
-    """Rotation matrices (N, 3, 3) of unit quaternions (N, 4) x, y, z, w (normalised here)."""
-    q = np.asarray(q, dtype=float).reshape(-1, 4)
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    x, y, z, w = q.T
-    R = np.empty((len(q), 3, 3))
-    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    R[:, 0, 1] = 2 * (x * y - z * w)
-    R[:, 0, 2] = 2 * (x * z + y * w)
-    R[:, 1, 0] = 2 * (x * y + z * w)
-    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    R[:, 1, 2] = 2 * (y * z - x * w)
-    R[:, 2, 0] = 2 * (x * z - y * w)
-    R[:, 2, 1] = 2 * (y * z + x * w)
-    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return R
-
-
-def matrices_to_quat(R: FloatArray) -> FloatArray:
-    """Unit quaternions (N, 4) x, y, z, w of rotation matrices (N, 3, 3), sign with ``w >= 0``."""
-    from scipy.spatial.transform import Rotation
-
-    q = Rotation.from_matrix(np.asarray(R, dtype=float).reshape(-1, 3, 3)).as_quat()
-    q[q[:, 3] < 0] *= -1.0
-    return np.asarray(q)
-
-
-def slerp(q0: FloatArray, q1: FloatArray, s: FloatArray) -> FloatArray:
-    """Spherical linear interpolation of unit quaternions (N, 4) at fractions ``s`` (N,) in [0, 1].
-
-    ``q(s) = sin((1 - s) theta) / sin(theta) q0 + sin(s theta) / sin(theta) q1``
-    with ``cos(theta) = |q0 . q1|`` (``q1`` negated when the dot product is
-    negative, the short way); linear and renormalised when theta is tiny.
-    """
-    q0 = np.asarray(q0, dtype=float)
-    q1 = np.asarray(q1, dtype=float).copy()
-    s = np.asarray(s, dtype=float)[:, None]
-    d = np.sum(q0 * q1, axis=1)
-    q1[d < 0] *= -1.0
-    d = np.clip(np.abs(d), 0.0, 1.0)[:, None]
-    theta = np.arccos(d)
-    small = theta < 1e-6
-    sin_t = np.where(small, 1.0, np.sin(theta))
-    a = np.where(small, 1.0 - s, np.sin((1.0 - s) * theta) / sin_t)
-    b = np.where(small, s, np.sin(s * theta) / sin_t)
-    out = a * q0 + b * q1
-    return np.asarray(out / np.linalg.norm(out, axis=1, keepdims=True))
 
 
 class MountTrack:
@@ -104,7 +58,7 @@ class MountTrack:
         keep = np.append(np.diff(t) > 0, True)  # of equal stamps the last one wins
         self.stamps = t[keep]
         self.translations = T[keep, :3, 3].copy()
-        q = matrices_to_quat(T[keep, :3, :3])
+        q = matrix_to_quat(T[keep, :3, :3])
         # a continuous sign, so that slerp between neighbours takes the short way
         flip = np.concatenate([[False], np.sum(q[1:] * q[:-1], axis=1) < 0])
         sign = np.where(np.logical_xor.accumulate(flip), -1.0, 1.0)
@@ -121,7 +75,7 @@ class MountTrack:
         """A track from (N, 8) rows t, x, y, z, qx, qy, qz, qw (the layout of :meth:`to_array`)."""
         a = np.asarray(rows, dtype=float).reshape(-1, 8)
         T = np.tile(np.eye(4), (len(a), 1, 1))
-        T[:, :3, :3] = quat_to_matrices(a[:, 4:8])
+        T[:, :3, :3] = quat_to_matrix(a[:, 4:8])
         T[:, :3, 3] = a[:, 1:4]
         return cls(a[:, 0], T)
 
@@ -146,7 +100,7 @@ class MountTrack:
         n = len(self.stamps)
         out = np.tile(np.eye(4), (len(tt), 1, 1))
         if n == 1:
-            out[:, :3, :3] = quat_to_matrices(self.quaternions)[0]
+            out[:, :3, :3] = quat_to_matrix(self.quaternions)[0]
             out[:, :3, 3] = self.translations[0]
             return out
         if count:
@@ -155,7 +109,7 @@ class MountTrack:
         i = np.clip(np.searchsorted(self.stamps, tc, side="right") - 1, 0, n - 2)
         s = (tc - self.stamps[i]) / (self.stamps[i + 1] - self.stamps[i])
         out[:, :3, 3] = self.translations[i] + s[:, None] * (self.translations[i + 1] - self.translations[i])
-        out[:, :3, :3] = quat_to_matrices(slerp(self.quaternions[i], self.quaternions[i + 1], s))
+        out[:, :3, :3] = quat_to_matrix(slerp(self.quaternions[i], self.quaternions[i + 1], s))
         return out
 
     def depression(self, t: ArrayLike) -> FloatArray:

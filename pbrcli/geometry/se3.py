@@ -15,8 +15,26 @@ FloatArray = NDArray[np.float64]
 
 
 def quat_to_matrix(q_xyzw: ArrayLike) -> FloatArray:
-    """Rotation matrix (3x3, or Nx3x3) of unit quaternion(s) x, y, z, w."""
-    return np.asarray(Rotation.from_quat(np.asarray(q_xyzw, dtype=float)).as_matrix(), dtype=float)
+    """Rotation matrix (3x3, or Nx3x3) of quaternion(s) x, y, z, w, normalised here.
+
+    ``R = I + 2 w [v]x + 2 [v]x^2`` with ``v = (x, y, z)``, written out: it runs
+    for every frame of a replay, where scipy's ``Rotation`` costs more to build
+    than the product itself.
+    """
+    q = np.asarray(q_xyzw, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - z * w)
+    R[..., 0, 2] = 2 * (x * z + y * w)
+    R[..., 1, 0] = 2 * (x * y + z * w)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - x * w)
+    R[..., 2, 0] = 2 * (x * z - y * w)
+    R[..., 2, 1] = 2 * (y * z + x * w)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
 
 
 def matrix_to_quat(R: ArrayLike) -> FloatArray:

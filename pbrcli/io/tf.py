@@ -25,7 +25,8 @@ import numpy as np
 
 from pbrcli.data import Transform
 from pbrcli.errors import BadMessage
-from pbrcli.geometry.mount import MountTrack, chain_mount, quat_to_matrices
+from pbrcli.geometry.mount import MountTrack, chain_mount
+from pbrcli.geometry.se3 import quat_to_matrix
 
 #: At most this many /tf_static messages are read.
 STATIC_LIMIT = 200
@@ -55,7 +56,7 @@ def _edge_tracks(stamped: dict[tuple[str, str], list[tuple[float, Any, Any]]]) -
     for (parent, child), items in stamped.items():
         t = np.array([it[0] for it in items], dtype=float)
         T = np.tile(np.eye(4), (len(items), 1, 1))
-        T[:, :3, :3] = quat_to_matrices(np.array([it[2] for it in items], dtype=float))
+        T[:, :3, :3] = quat_to_matrix(np.array([it[2] for it in items], dtype=float))
         T[:, :3, 3] = np.array([it[1] for it in items], dtype=float)
         out.append((parent, child, MountTrack(t, T)))
     return out

@@ -27,6 +27,7 @@ from pbrcli.data import Detections, PoseStamped
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.interpolate import PoseInterpolator
 from pbrcli.geometry.mount import MountTrack
+from pbrcli.geometry.se3 import quat_to_matrix
 from pbrcli.io.tf import MountStream
 
 FloatArray = NDArray[np.float64]
@@ -115,21 +116,6 @@ def validate_boxes(boxes: FloatArray, scores: FloatArray, camera: CameraModel,
         ok[i] = False
         dropped[reason] = dropped.get(reason, 0) + 1
     return ok, dropped
-
-
-def quaternion_matrix(q_xyzw: FloatArray) -> FloatArray:
-    """Rotation matrix (3, 3) of a unit quaternion x, y, z, w.
-
-    ``R = I + 2 w [v]x + 2 [v]x^2`` written out; the same as
-    :func:`pbrcli.geometry.se3.quat_to_matrix` without scipy's per-call cost
-    (this runs for every frame).
-    """
-    x, y, z, w = (float(v) for v in q_xyzw)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
 
 
 def undistort_boxes(boxes: FloatArray, camera: CameraModel) -> FloatArray:
@@ -288,7 +274,7 @@ class FrameAssembler:
             self._skip(t, f"box_{reason}", n)
         boxes = undistort_boxes(raw[ok], self.camera)
         T_w_b = np.eye(4)
-        T_w_b[:3, :3] = quaternion_matrix(pose[1])
+        T_w_b[:3, :3] = quat_to_matrix(pose[1])
         T_w_b[:3, 3] = pose[0]
         self.frames_used += 1
         return Frame(t=float(t), log_time=float(log_time), T_w_b=T_w_b, T_w_c=T_w_b @ self.mount_at(t),

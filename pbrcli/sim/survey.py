@@ -33,8 +33,8 @@ from pbrcli.config import Config
 from pbrcli.data import Detections, GpsFix, Image, PoseStamped, Transform
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.geo import enu_to_geodetic
-from pbrcli.geometry.mount import gimbal_mount, matrices_to_quat, pitch_matrix
-from pbrcli.geometry.se3 import make_transform
+from pbrcli.geometry.mount import gimbal_mount, pitch_matrix
+from pbrcli.geometry.se3 import make_transform, matrix_to_quat
 from pbrcli.io.atomic import atomic_open, atomic_path, write_json
 from pbrcli.planning.bcylinder import BCylinder
 from pbrcli.sim.detector import DetectorModel, boxes_from_hits, score_detections
@@ -151,7 +151,7 @@ def gimbal_transforms(cfg: Config, topics: Topics, depression: FloatArray) -> tu
     d0 = math.radians(cfg.camera.depression_deg)
     T_b_c0 = make_transform(cfg.camera.extrinsic_translation, cfg.camera.extrinsic_quaternion)
     R_g_c = pitch_matrix(-d0)[:3, :3] @ T_b_c0[:3, :3]
-    static = Transform(T0, topics.gimbal_frame, topics.camera_frame, np.zeros(3), matrices_to_quat(R_g_c[None])[0])
+    static = Transform(T0, topics.gimbal_frame, topics.camera_frame, np.zeros(3), matrix_to_quat(R_g_c[None])[0])
     d = np.asarray(depression, dtype=float).reshape(-1)
     joint = np.column_stack([np.zeros_like(d), np.sin(d / 2), np.zeros_like(d), np.cos(d / 2)])
     return static, joint
