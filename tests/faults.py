@@ -28,7 +28,7 @@ import struct
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -464,6 +464,42 @@ def run_and_signal(args: Sequence[str], delay_s: float, sig: int, timeout: float
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)
     return code, out, err, sent
+
+
+@dataclass(frozen=True)
+class Signalled:
+    """One signalled run: exit status (None on a hang), output, whether the signal came first, when."""
+
+    code: int | None
+    out: str
+    err: str
+    sent: bool
+    delay: float
+    started: float
+
+
+def signal_in_time(args: Sequence[str], took: float, shares: Sequence[float], sig: int,
+                   landed: Callable[[Signalled], bool], reset: Callable[[], None] | None = None,
+                   min_delay: float = 0.0, group: bool = True, timeout: float = 120.0) -> Signalled:
+    """Signal ``pbrmap ARGS`` at ``share * took`` seconds, each share in turn, until one lands in the work.
+
+    ``took`` is the machine's own uninterrupted run time. On a loaded
+    machine a run can be faster than that was, and a signal then arrives
+    after the work (the command finished first): it is tried again earlier,
+    after ``reset()`` has put the inputs back. ``landed`` judges a try (and
+    may assert on it); the last try is returned, landed or not.
+    """
+    res = Signalled(None, "", "", False, 0.0, 0.0)
+    for share in shares:
+        if reset is not None:
+            reset()
+        delay = max(share * took, min_delay)
+        started = time.time()
+        code, out, err, sent = run_and_signal(args, delay, sig, timeout=timeout, group=group)
+        res = Signalled(code, out, err, sent, delay, started)
+        if landed(res):
+            break
+    return res
 
 
 @contextlib.contextmanager

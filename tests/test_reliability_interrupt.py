@@ -152,18 +152,17 @@ def test_ctrl_c_in_other_commands_is_one_line_and_130(sim: faults.SimLog, tmp_pa
         code, _, err, t = faults.run_pbrmap(ref_args, 300)
         assert code == 0, err
         took = min(took, t)
-    # On a loaded machine a run can be faster than the reference was: a signal that lands after the
-    # work (the command finished) is tried again earlier; what an interrupted run leaves is then checked.
-    for share in (0.6, 0.4, 0.25):
-        code, _, err, sent = faults.run_and_signal(args, share * took, signal.SIGINT)
-        outcome = _check_interrupted(code, err, sent, signal.SIGINT, out)
-        if outcome == "interrupted":
-            break
-        if command == "simulate":  # finished: the whole set is there; clear it for the next try
+    def reset() -> None:
+        if command == "simulate" and any(out.iterdir()):  # a try finished: the whole set is there
             assert (out / "again.truth.json").is_file() and (out / "again.bag").is_file()
             shutil.rmtree(out)
             out.mkdir()
-    assert outcome == "interrupted", "every try ended before the signal"
+
+    res = faults.signal_in_time(
+        args, took, (0.6, 0.4, 0.25), signal.SIGINT, reset=reset,
+        landed=lambda r: _check_interrupted(r.code, r.err, r.sent, signal.SIGINT, out) == "interrupted")
+    assert _check_interrupted(res.code, res.err, res.sent, signal.SIGINT, out) == "interrupted", \
+        "every try ended before the signal"
     if command == "simulate":
         assert not any(out.iterdir()), list(out.iterdir())  # no half log, no truth of a log that is not there
     else:

@@ -92,19 +92,14 @@ def test_sigint_to_reconstruct_alone_stops_its_workers_too(tmp_path: Path,
     code, _, err, _ = faults.run_and_signal(["reconstruct", str(probe), *flags], 600.0, signal.SIGINT)
     assert code == 0, err[-800:]
     took = time.time() - t_start
-    # A loaded machine's run times vary: a signal that lands after the work (exit 0: it came while
-    # the interpreter was finishing) is tried again earlier, on a fresh copy of the RUN.
-    for share in (0.45, 0.3, 0.2):
+    def reset() -> None:  # each try on a fresh copy of the RUN
         shutil.rmtree(run)
         shutil.copytree(probe_src, run)
-        delay = max(share * took, 1.5)
-        t0 = time.time()
-        code, _, err, sent = faults.run_and_signal(["reconstruct", str(run), *flags], delay, signal.SIGINT,
-                                                   group=False)
-        signalled = t0 + delay
-        if sent and code != 0:
-            break
-    assert sent and code != 0, "every try ended before the signal"
+
+    res = faults.signal_in_time(["reconstruct", str(run), *flags], took, (0.45, 0.3, 0.2), signal.SIGINT,
+                                landed=lambda r: r.sent and r.code != 0, reset=reset, min_delay=1.5, group=False)
+    code, err, signalled = res.code, res.err, res.started + res.delay
+    assert res.sent and code != 0, "every try ended before the signal"
     assert code == 130 and err.strip().splitlines()[-1] == "pbrmap: interrupted", err[-800:]
     late = [str(p) for p in run.rglob("reconstruction.json")
             if p.stat().st_mtime > signalled + 1.0 and json.loads(p.read_text()).get("status") == "ok"]
