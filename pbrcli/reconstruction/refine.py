@@ -15,8 +15,15 @@ logged relative pose is nearly right. So
    world); odometry edges carry the information matrix of their
    correspondences, and each frame has a very weak prior edge to the anchor,
    its logged pose ``T_w_c`` with information ``diag(1/s_r^2 I, 1/s_t^2 I)``
-   (``s_t`` = prior translation std, m; ``s_r`` = prior rotation std, rad),
-   which only fixes the gauge;
+   (``s_t`` = prior translation std, m; ``s_r`` = prior rotation std, rad):
+   weak in translation (10 m: it only fixes the gauge; the logged position
+   drifts by decimetres) but near the log's own accuracy in rotation
+   (0.5 deg: attitude comes from gyros and accelerometers, so it holds
+   gravity and drifts only slowly in yaw). Measured on the sample flight,
+   a 30 deg rotation prior let the chain of odometry edges bend: frames
+   ended 2-4 deg off in absolute attitude (the log: under 0.6 deg) and the
+   fused rock 13.1 mm from the true surface after a rigid fit; with 0.5 deg,
+   7.3 mm (docs/reconstruction.md, table B);
    consecutive frames also get an edge holding their logged relative
    rotation (the attitude estimate is gyro-based, locally much better than
    the position: measured on the simulator, odometry's relative rotation
@@ -28,7 +35,11 @@ logged relative pose is nearly right. So
    the cloud stays georeferenced.
 
 Each frame's correction is reported as ``|t_refined - t_logged|`` (m) and
-the angle of ``R_logged^T R_refined`` (deg).
+the angle of ``R_logged^T R_refined`` (deg). A frame is ``connected`` when
+accepted odometry edges tie it to the largest group of frames: the others
+(e.g. an approach seen from far, whose few depth pixels fail the fitness
+gate) keep their logged pose relative to the anchor, decimetres off the
+rest, and are better left out of the fusion.
 """
 
 from __future__ import annotations
@@ -48,22 +59,49 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class RefinementResult:
-    """Refined camera-to-world poses (N, 4, 4) and each pose's correction (m, deg); edge counts."""
+    """Refined camera-to-world poses (N, 4, 4) and each pose's correction (m, deg); edge counts.
+
+    ``connected`` (N,) marks the frames in the largest group tied together by
+    accepted odometry edges (all True when there are fewer than two frames).
+    """
 
     T_w_c: FloatArray
     translation_correction: FloatArray
     rotation_correction_deg: FloatArray
     n_edges: int
     n_rejected: int
+    connected: NDArray[np.bool_] | None = None
 
     def summary(self) -> dict[str, float | int]:
         """Median and maximum corrections, and edge counts, for reconstruction.json."""
         t, r = self.translation_correction, self.rotation_correction_deg
         if len(t) == 0:
             return {"edges": self.n_edges, "rejected_edges": self.n_rejected}
-        return {"translation_median_m": float(np.median(t)), "translation_max_m": float(t.max()),
-                "rotation_median_deg": float(np.median(r)), "rotation_max_deg": float(r.max()),
-                "edges": self.n_edges, "rejected_edges": self.n_rejected}
+        out: dict[str, float | int] = {
+            "translation_median_m": float(np.median(t)), "translation_max_m": float(t.max()),
+            "rotation_median_deg": float(np.median(r)), "rotation_max_deg": float(r.max()),
+            "edges": self.n_edges, "rejected_edges": self.n_rejected}
+        if self.connected is not None:
+            out["unconnected_frames"] = int(len(self.connected) - np.count_nonzero(self.connected))
+        return out
+
+
+def largest_component(n: int, edges: list[tuple[int, int]]) -> NDArray[np.bool_]:
+    """Mask (n,) of the nodes in the largest connected component of the undirected graph ``edges``.
+
+    Ties go to the component holding the lowest node index (deterministic).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if n == 0:
+        return np.zeros(0, dtype=bool)
+    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    adj = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    _, labels = connected_components(adj, directed=False)
+    sizes = np.bincount(labels)
+    # argmax returns the first maximum; labels are numbered in node order.
+    return np.asarray(labels == int(np.argmax(sizes)))
 
 
 def pose_corrections(T_before: FloatArray, T_after: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -143,17 +181,20 @@ class PoseRefiner:
         an edge holding the logged relative rotation with information
         ``1/s^2`` on rotation and none on translation. None: no such edges.
     prior_translation_std, prior_rotation_std_deg : float
-        Std of the priors tying each frame to its logged pose (m, deg). They
-        only fix the graph's gauge: placement comes from :func:`anchor_to_log`.
-        Realistic values (0.3 m) bend a long chain towards the drifting log:
-        measured 3.6 cm on the simulator's pass with exact odometry edges.
+        Std of the priors tying each frame to its logged pose (m, deg). The
+        translation prior only fixes the graph's gauge: placement comes from
+        :func:`anchor_to_log`; realistic values (0.3 m) bend a long chain
+        towards the drifting log (measured 3.6 cm on the simulator's pass
+        with exact odometry edges). The rotation prior is the log's attitude
+        accuracy (0.5 deg): odometry's relative rotations are worse than the
+        log's and, chained, bend the pass by degrees (see the module text).
     """
 
     def __init__(self, camera: CameraModel, depth_min: float, depth_max: float, max_width: int = 320,
                  neighbours: int = 2, loop_distance: float = 1.5, loop_angle_deg: float = 35.0,
                  max_loops_per_frame: int = 2, min_fitness: float = 0.3, max_correction: float = 0.5,
                  max_correction_deg: float = 10.0, prior_translation_std: float = 10.0,
-                 prior_rotation_std_deg: float = 30.0, loop_tolerance: float = 0.15,
+                 prior_rotation_std_deg: float = 0.5, loop_tolerance: float = 0.15,
                  loop_tolerance_deg: float = 3.0, log_rotation_std_deg: float | None = 0.1) -> None:
         self.camera = camera
         self.depth_min, self.depth_max = depth_min, depth_max
@@ -192,8 +233,11 @@ class PoseRefiner:
 
     def _add_edges(self, graph: Any, imgs: list[Any], K: Any, T_init: FloatArray,
                    pairs: list[tuple[int, int]], max_dt: float, max_dr_deg: float,
-                   uncertain: bool) -> tuple[int, int]:
-        """Register ``pairs`` by RGB-D odometry from the relative poses of ``T_init``; add the good ones."""
+                   uncertain: bool, accepted: list[tuple[int, int]]) -> tuple[int, int]:
+        """Register ``pairs`` by RGB-D odometry from the relative poses of ``T_init``; add the good ones.
+
+        The pairs kept are appended to ``accepted``.
+        """
         import open3d as o3d
 
         reg = o3d.pipelines.registration
@@ -220,6 +264,7 @@ class PoseRefiner:
                 imgs[i].depth, imgs[j].depth, K, to_tensor(T_ji), 0.07, 1.0, self.depth_max).numpy()
             graph.edges.append(reg.PoseGraphEdge(i + 1, j + 1, T_ji, info.astype(np.float64),
                                                  uncertain=uncertain))
+            accepted.append((i, j))
             added += 1
         return added, rejected
 
@@ -246,7 +291,7 @@ class PoseRefiner:
         n = len(T_w_c)
         T_log = np.asarray(T_w_c, dtype=np.float64)
         if n < 2:
-            return RefinementResult(T_log.copy(), np.zeros(n), np.zeros(n), 0, 0)
+            return RefinementResult(T_log.copy(), np.zeros(n), np.zeros(n), 0, 0, np.ones(n, dtype=bool))
         K = to_tensor(self._intrinsics())
         imgs = []
         for c, d in zip(colors, depths, strict=True):
@@ -273,15 +318,16 @@ class PoseRefiner:
             for i in range(n - 1):
                 graph.edges.append(reg.PoseGraphEdge(i + 1, i + 2, invert(T_log[i + 1]) @ T_log[i], rot_info,
                                                      uncertain=False))
+        accepted: list[tuple[int, int]] = []
         e1, r1 = self._add_edges(graph, imgs, K, T_log, chain, self.max_correction,
-                                 self.max_correction_deg, uncertain=False)
+                                 self.max_correction_deg, uncertain=False, accepted=accepted)
         T_mid = self._optimise(graph, n) if e1 else T_log.copy()
         e2, r2 = self._add_edges(graph, imgs, K, T_mid, loops, self.loop_tolerance,
-                                 self.loop_tolerance_deg, uncertain=True)
+                                 self.loop_tolerance_deg, uncertain=True, accepted=accepted)
         if e2:
             self._optimise(graph, n)
         n_edges, n_rejected = e1 + e2, r1 + r2
         anchor = invert(np.asarray(graph.nodes[0].pose))
         T_ref = anchor_to_log(np.array([anchor @ np.asarray(graph.nodes[i + 1].pose) for i in range(n)]), T_log)
         dt, dr = pose_corrections(T_log, T_ref)
-        return RefinementResult(T_ref, dt, dr, n_edges, n_rejected)
+        return RefinementResult(T_ref, dt, dr, n_edges, n_rejected, largest_component(n, accepted))
