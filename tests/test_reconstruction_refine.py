@@ -8,7 +8,12 @@ import pytest
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.se3 import invert, transform_points
 from pbrcli.reconstruction.quality import align_to_mesh, measure
-from pbrcli.reconstruction.refine import PoseRefiner, candidate_pairs, pose_corrections
+from pbrcli.reconstruction.refine import (
+    PoseRefiner,
+    candidate_pairs,
+    largest_component,
+    pose_corrections,
+)
 from pbrcli.reconstruction.rgbd import TsdfIntegrator
 from pbrcli.reconstruction.synthetic import (
     Renderer,
@@ -86,3 +91,31 @@ def test_single_frame_is_returned_unchanged(pass_: tuple) -> None:
     res = PoseRefiner(cam, 0.3, 4.0).step([frames[0][0]], [frames[0][1]], truth[:1])
     np.testing.assert_array_equal(res.T_w_c, truth[:1])
     assert res.n_edges == 0
+    assert res.connected is not None and res.connected.all()
+
+
+def test_largest_component() -> None:
+    m = largest_component(7, [(0, 1), (2, 3), (3, 4), (4, 2)])
+    np.testing.assert_array_equal(m, [False, False, True, True, True, False, False])
+    # A tie goes to the component with the lowest node.
+    np.testing.assert_array_equal(largest_component(4, [(2, 3), (0, 1)]), [True, True, False, False])
+    np.testing.assert_array_equal(largest_component(2, []), [True, False])
+
+
+def test_frames_without_usable_overlap_are_not_connected(pass_: tuple) -> None:
+    """Frames whose few depth pixels fail every odometry pair are flagged, not silently kept.
+
+    On the sample flight the approach frames were such frames: they kept
+    their logged pose, 0.4 m off the refined rest, and fusing them cost the
+    rock 5 mm of accuracy (docs/reconstruction.md, table B).
+    """
+    _, cam, truth, frames, logged = pass_
+    colors = [f[0] for f in frames[:8]]
+    depths = [f[1] for f in frames[:8]]
+    sparse = np.zeros_like(depths[0])
+    sparse[60:64, 80:84] = depths[0][60:64, 80:84]  # 16 pixels: an approach seen from far
+    res = PoseRefiner(cam, 0.3, 4.0).step([colors[0], colors[0]] + colors, [sparse, sparse] + depths,
+                                          np.concatenate([logged[:1], logged[:1], logged[:8]]))
+    assert res.connected is not None
+    np.testing.assert_array_equal(res.connected, [False, False] + [True] * 8)
+    assert res.summary()["unconnected_frames"] == 2
