@@ -140,7 +140,8 @@ def test_extrapolation_removes_the_lean_bias() -> None:
     cloud = sample_cloud(vertices, np.random.default_rng(1))
     exact = np.degrees(exact_alpha(vertices))
     plain = FragilityAnalyzer(surface="convex_hull")
-    plain._segmenter = lambda tol: Segmenter(tol, 1.0, 0.6, 200, extrapolate=False)  # type: ignore[method-assign]
+    plain._segmenter = lambda tol: Segmenter(tol, 1.0, 0.6, 200, extrapolate=False,
+                                                            flank_band=0.0)  # type: ignore[method-assign]
     raw = plain.step(cloud, np.random.default_rng(0))
     fixed = FragilityAnalyzer(surface="convex_hull").step(cloud, np.random.default_rng(0))
     assert raw.alpha_deg is not None and fixed.alpha_deg is not None

@@ -141,3 +141,118 @@ def narrowest_slice(rock_xy: FloatArray, rock_h: FloatArray, slice_h: float, top
     if k == 0 or widths[k] >= drop * widths[0]:
         return None
     return bottoms[k]
+
+
+def _hull_centroid(xy: FloatArray) -> FloatArray:
+    """Area centroid (m) of the convex hull of ``xy`` (N, 2); the mean point when the hull is flat."""
+    try:
+        v = xy[ConvexHull(xy).vertices]
+    except QhullError:
+        return np.asarray(xy.mean(axis=0))
+    w = np.roll(v, -1, axis=0)
+    cross = v[:, 0] * w[:, 1] - w[:, 0] * v[:, 1]
+    if abs(cross.sum()) < 1e-12:
+        return np.asarray(xy.mean(axis=0))
+    return np.asarray(((v + w) * cross[:, None]).sum(axis=0) / (3.0 * cross.sum()))
+
+
+def radial_function(xy: FloatArray, centre: FloatArray, bearings: FloatArray) -> FloatArray:
+    """Distance (m) from ``centre`` to the boundary of the convex hull of ``xy`` along each bearing (rad).
+
+    For a convex polygon holding ``centre``, with outward edge normals
+    ``n_e`` and edge points ``v_e``, the ray ``centre + t u`` leaves it at
+    ``t = min over edges with n_e . u > 0 of n_e . (v_e - centre) / (n_e . u)``.
+    NaN for every bearing when the hull is flat or does not hold ``centre``.
+    """
+    try:
+        hull = ConvexHull(xy)
+    except QhullError:
+        return np.full(len(bearings), np.nan)
+    n, off = hull.equations[:, :2], hull.equations[:, 2]  # n . p + off <= 0 inside
+    inside = -(n @ centre + off)  # n . (v - centre) for a point v on each edge
+    if (inside <= 0).any():
+        return np.full(len(bearings), np.nan)
+    u = np.stack([np.cos(bearings), np.sin(bearings)], axis=1)
+    nu = n @ u.T  # (edges, bearings)
+    with np.errstate(divide="ignore"):
+        t = np.where(nu > 1e-12, inside[:, None] / np.where(nu > 1e-12, nu, 1.0), np.inf)
+    return np.asarray(t.min(axis=0))
+
+
+def flank_contact(flank_xy: FloatArray, flank_h: FloatArray, lo: float, hi: float, spacing: float,
+                  n_bearings: int = 48, slice_h: float = 0.01, min_slices: int = 5,
+                  max_gap: float = 0.03, max_slope: float = 2.0, reach: float = 1.0 / 3.0) -> FloatArray:
+    """The contact outline's points: the rock's lower flank extrapolated down to the seat (h = 0).
+
+    A fused surface (TSDF) merges the rock's underside with its seat where
+    the gap between them is a voxel or two, and a round-bottomed rock's
+    section grows fast just above its contact, so the points near the seat
+    say little about where the rock touches it. The flank above, between
+    heights ``lo`` and ``hi`` (m above the seat plane), does. It is cut into
+    slices of ``slice_h``; around the area centroid ``c`` of the lowest
+    slice (seen from above), the radial function ``R_j(theta)`` of each
+    slice's convex hull (:func:`radial_function`) is taken at
+    ``n_bearings`` equal bearings, and for each bearing the squared radius
+    is fitted over the slice heights ``h_j`` by least squares,
+
+        R^2(h) = a + b h + c2 h^2,
+
+    refitted once without the slices whose residual exceeds three scaled
+    MADs (a stray point, a ghost layer widening one slice). The contact point
+    on that bearing is at ``R0 = sqrt(a)`` from ``c``. The model is exact for
+    planar faces (vertical or inclined: ``R`` linear in ``h``) and for a
+    quadric of revolution about the vertical through ``c`` (sphere,
+    spheroid, cone, cylinder; a round bottom's ``R ~ sqrt(h)`` included).
+    A slice's radius on a bearing counts only where a flank point lies
+    within ``max_gap`` of the hull there (an unseen side is spanned by a
+    hull chord, not seen); a bearing needs ``min_slices`` such slices,
+    reaching down to the window's lowest third (no long extrapolation from
+    its top). ``a <= 0`` (the flank closes above the seat) gives no point;
+    a flank leaning out may widen by at most ``max_slope`` times ``lo``
+    below the window. Returns the contact points (K, 2) m, K <=
+    ``n_bearings``; ``spacing`` (m) is the cloud's point spacing.
+    """
+    xy = np.asarray(flank_xy, dtype=float)
+    h = np.asarray(flank_h, dtype=float)
+    m = (h >= lo) & (h < hi)
+    xy, h = xy[m], h[m]
+    step = max(slice_h, spacing)
+    n_slices = max(1, int(round((hi - lo) / step)))
+    which = np.minimum(((h - lo) / step).astype(int), n_slices - 1)
+    if len(xy) < 3:
+        return np.zeros((0, 2))
+    c = _hull_centroid(xy[which == which.min()])
+    bearings: FloatArray = np.arange(n_bearings, dtype=float) * (2.0 * np.pi / n_bearings)
+    u = np.stack([np.cos(bearings), np.sin(bearings)], axis=1)
+    heights = lo + (np.arange(n_slices) + 0.5) * step
+    radius = np.full((n_slices, n_bearings), np.nan)
+    for j in range(n_slices):  # ten slices of a few hundred points each
+        sl = xy[which == j]
+        if len(sl) < 6:
+            continue
+        rj = radial_function(sl, c, bearings)
+        hit = c + rj[:, None] * u
+        ok = np.isfinite(rj)
+        if ok.any():
+            gap, _ = cKDTree(sl).query(hit[ok], k=1)
+            rj[np.flatnonzero(ok)[gap > max(max_gap, 2.0 * spacing)]] = np.nan
+        radius[j] = rj
+    out = []
+    design_all = np.column_stack([np.ones(n_slices), heights, heights * heights])
+    for k in range(n_bearings):
+        ok = np.isfinite(radius[:, k])
+        if ok.sum() < min_slices or heights[ok].min() > lo + reach * (hi - lo):
+            continue
+        design, r2 = design_all[ok], radius[ok, k] ** 2
+        coef = np.linalg.lstsq(design, r2, rcond=None)[0]
+        res = r2 - design @ coef
+        mad = 1.4826 * float(np.median(np.abs(res - np.median(res))))
+        keep = np.abs(res) <= 3.0 * mad if mad > 0 else np.ones(len(r2), dtype=bool)
+        if keep.sum() >= min_slices and not keep.all():
+            coef = np.linalg.lstsq(design[keep], r2[keep], rcond=None)[0]
+        a = float(coef[0])
+        if a <= 0.0:
+            continue
+        r_lo = float(np.sqrt(max(float(coef @ np.array([1.0, lo, lo * lo])), 0.0)))
+        out.append(c + min(np.sqrt(a), r_lo + max_slope * lo) * u[k])
+    return np.asarray(out, dtype=float).reshape(-1, 2)

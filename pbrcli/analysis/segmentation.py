@@ -50,6 +50,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 from pbrcli.analysis.contact import (
     clip_to_seat_hole,
     extrapolate_contact,
+    flank_contact,
     flat_seat_points,
     narrowest_slice,
 )
@@ -125,7 +126,10 @@ class Segmenter:
 
     def __init__(self, contact_tolerance: float = 0.03, ground_radius: float = 1.0,
                  neck_ratio: float = 0.75, min_points: int = 200, max_base_gap: float = 0.10,
-                 link_factor: float = 3.0, extrapolate: bool = True, wedge_band: float = 0.15) -> None:
+                 link_factor: float = 3.0, extrapolate: bool = True, wedge_band: float = 0.15,
+                 flank_band: float = 0.10, seat_clip: bool = True) -> None:
+        self.flank_band = flank_band
+        self.seat_clip = seat_clip
         self.extrapolate = extrapolate
         self.wedge_band = wedge_band
         self.tol = contact_tolerance
@@ -223,15 +227,31 @@ class Segmenter:
             # The band at the seat is a fused wedge: the contact is the rock's neck above it,
             # carried down the flank to the seat.
             contact_mask = rock_mask & (base >= neck_h) & (base < neck_h + max(spacing, self.tol / 3.0))
-        contact_xy = pts[contact_mask, :2]
-        if self.extrapolate:
-            lo_fit = 0.0 if neck_h is None else neck_h
-            fit = rock_mask & (base >= lo_fit) & (base <= max(self.tol, low + half, lo_fit) + 3.0 * self.tol)
-            contact_xy = extrapolate_contact(pts[fit, :2], base[fit], contact_xy, base[contact_mask])
         band = ~rock_mask & (np.abs(base) <= half)
         support = pts[pedestal_mask & band, :2] if on_pedestal else None
-        contact_xy = clip_to_seat_hole(contact_xy, flat_seat_points(pts, band, contact_xy, seat.normal),
-                                       support_xy=support)
+        if self.flank_band > 0:
+            # The contact is where the flank above the fused wedge, carried down, meets the seat.
+            # An unseen lowest few cm (within max_base_gap) are bridged by the same extrapolation.
+            lo = max(half, low) if neck_h is None else max(half, neck_h)
+            contact_xy = flank_contact(pts[rock_mask, :2], base[rock_mask], lo, lo + self.flank_band, spacing)
+            if len(contact_xy) < 3 or _collinear(contact_xy):
+                return Segmentation("no_base", f"the rock's flank from {lo:.3f} to {lo + self.flank_band:.3f} m "
+                                    f"above its seat is seen on {len(contact_xy)} of 48 bearings: too few to "
+                                    "carry it down to the contact", axis, spacing, ground, ground_mask, rock_mask,
+                                    pedestal_mask, contact_mask, contact_z, on_pedestal, None, seat)
+            if self.seat_clip:
+                contact_xy = clip_to_seat_hole(contact_xy, flat_seat_points(pts, band, contact_xy, seat.normal),
+                                               support_xy=support)
+            elif support is not None:
+                contact_xy = clip_to_seat_hole(contact_xy, np.zeros((0, 2)), support_xy=support)
+        else:
+            contact_xy = pts[contact_mask, :2]
+            if self.extrapolate:
+                lo_fit = 0.0 if neck_h is None else neck_h
+                fit = rock_mask & (base >= lo_fit) & (base <= max(self.tol, low + half, lo_fit) + 3.0 * self.tol)
+                contact_xy = extrapolate_contact(pts[fit, :2], base[fit], contact_xy, base[contact_mask])
+            contact_xy = clip_to_seat_hole(contact_xy, flat_seat_points(pts, band, contact_xy, seat.normal),
+                                           support_xy=support)
         return Segmentation("ok", "", axis, spacing, ground, ground_mask, rock_mask, pedestal_mask,
                             contact_mask, contact_z, on_pedestal, contact_xy, seat)
 
