@@ -156,3 +156,21 @@ def test_run_with_no_pbr_and_missing_run(tmp_path: Path, capsys: pytest.CaptureF
     assert exc.value.code == 1
     err = capsys.readouterr().err
     assert "nowhere" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_cloud_too_big_for_memory_is_analysed_at_a_coarser_voxel(tmp_path: Path) -> None:
+    """A 10 m b-cylinder gave 9.3 million points and an analysis killed at 19 GB: the report thins such a
+    cloud to a voxel that leaves at most the cap, and says so; a cloud under the cap keeps 1 cm."""
+    from pbrcli.io.clouds import Cloud, write_ply
+    from pbrcli.report.inputs import Reconstruction, load_cloud
+
+    g = np.arange(0.0, 2.0, 0.004)
+    x, y = np.meshgrid(g, g)
+    plane = np.stack([x.ravel(), y.ravel(), 0.1 * x.ravel()], axis=1)  # 250 000 points, 4 mm apart
+    write_ply(tmp_path / "dense.ply", Cloud(plane, np.zeros((len(plane), 3), dtype=np.uint8)))
+    rec = Reconstruction(tmp_path, {"dense.ply": "dense.ply"}, {}, "reconstructed", "")
+    fine, v_fine = load_cloud(rec, 0.01)
+    assert v_fine == 0.01 and 38_000 < len(fine) < 45_000  # (2 m / 1 cm)^2, a little more on the slope
+    coarse, v_coarse = load_cloud(rec, 0.01, max_points=5_000)
+    assert len(coarse) <= 5_000 and len(coarse) > 2_500  # not thinned far more than needed
+    assert 0.025 < v_coarse < 0.04

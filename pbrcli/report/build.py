@@ -34,6 +34,7 @@ from pbrcli.report.inputs import RunInput, TargetInput, load_cloud, read_run
 FloatArray = NDArray[np.float64]
 TEMPLATES = Path(__file__).parent / "templates"
 ANALYSIS_VOXEL = 0.01  # m: dense clouds are thinned to this before analysis
+MAX_ANALYSIS_POINTS = 1_500_000  # ... or to a coarser voxel that leaves at most this many (memory)
 SOFTWARE = ("numpy", "scipy", "open3d", "matplotlib", "Jinja2", "laspy", "rosbags", "pycolmap", "rerun-sdk")
 
 
@@ -91,12 +92,18 @@ def analyse_target(target: TargetInput, cfg: Config,
     rec = target.reconstruction
     if rec.status != "reconstructed":
         return None, "not reconstructed", rec.reason
-    points = load_cloud(rec, ANALYSIS_VOXEL)
+    points, voxel = load_cloud(rec, ANALYSIS_VOXEL, MAX_ANALYSIS_POINTS)
     a = cfg.analysis
     analyser = FragilityAnalyzer(a.contact_tolerance, a.density, a.ground_radius, surface=surface or a.surface,
                                  neck_ratio=a.neck_ratio, min_points=a.min_points, max_base_gap=a.max_base_gap)
     result = analyser.step(points, np.random.default_rng([cfg.seed, target.id]), target.axis_xy)
-    return result, "analysed" if result.ok else result.status.replace("_", " "), result.reason
+    reason = result.reason
+    if voxel > ANALYSIS_VOXEL:
+        coarse = (f"the cloud was thinned to {voxel * 100:.1f} cm voxels for the analysis, not "
+                  f"{ANALYSIS_VOXEL * 100:.0f} cm (more than {MAX_ANALYSIS_POINTS} points: is the b-cylinder "
+                  f"far larger than a rock?)")
+        reason = f"{reason}; {coarse}" if reason else coarse
+    return result, "analysed" if result.ok else result.status.replace("_", " "), reason
 
 
 def _figures(entry_target: TargetInput, fr: FragilityResult | None, run: RunInput, t_end: float,

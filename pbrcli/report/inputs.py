@@ -160,8 +160,17 @@ def read_run(run: RunFolder) -> RunInput:
     return RunInput(run.path, run.info, targets, poses, config_toml, counts)
 
 
-def load_cloud(rec: Reconstruction, analysis_voxel: float) -> FloatArray:
-    """The densest cloud of a reconstruction (m, world ENU), thinned to one point per voxel."""
+def load_cloud(rec: Reconstruction, analysis_voxel: float, max_points: int | None = None) -> tuple[FloatArray, float]:
+    """The densest cloud of a reconstruction (m, world ENU) thinned to one point per voxel, and that voxel (m).
+
+    The voxel is ``analysis_voxel``, or larger when that leaves more than
+    ``max_points`` points: a surface's point count falls with the square of
+    the voxel, so it grows by ``sqrt(n / max_points)`` (5 % more each further
+    try) until the count fits. The analysis needs about 2 kB a point (measured:
+    1.05 GB peak for the sample's 357 000); a badly converged target whose
+    b-cylinder spans 10 m gave a 9.3 million point cloud whose analysis was
+    killed for memory at 19 GB.
+    """
     from pbrcli.io.clouds import read_laz, read_ply
 
     for name in CLOUD_FILES:
@@ -172,8 +181,13 @@ def load_cloud(rec: Reconstruction, analysis_voxel: float) -> FloatArray:
             except PbrmapError:
                 continue
             if len(pts):
-                return voxel_thin(pts, analysis_voxel)
-    return np.zeros((0, 3))
+                voxel = analysis_voxel
+                thin = voxel_thin(pts, voxel)
+                while max_points is not None and len(thin) > max_points:
+                    voxel *= float(np.sqrt(len(thin) / max_points)) * 1.05
+                    thin = voxel_thin(pts, voxel)
+                return thin, voxel
+    return np.zeros((0, 3)), analysis_voxel
 
 
 def voxel_thin(points: FloatArray, voxel: float) -> FloatArray:
