@@ -1,9 +1,12 @@
-"""The basal contact refined: down the rock's flanks, and cut back to where the seat is seen.
+"""The basal contact: the rock's lower flank carried down to its seat, cut back to where the seat is seen.
 
-The contact band (rock points a little above the seat) is moved to the seat
-plane along the flank (:func:`extrapolate_contact`) and pulled in where the
-seat surface is visible (:func:`clip_to_seat_hole`, with the seat points of
-:func:`flat_seat_points`). Lengths in metres, heights above the seat plane.
+:func:`flank_contact` extrapolates the flank above the fused wedge (per
+bearing, ``R^2(h)`` quadratic in the height) down to the seat plane;
+:func:`clip_to_seat_hole` pulls the result in where the seat surface is
+visible (seat points of :func:`flat_seat_points`) and to the pedestal's rim.
+:func:`extrapolate_contact` and :func:`narrowest_slice` serve the former
+band rule (``Segmenter(flank_band=0)``) and the neck above a fused skirt.
+Lengths in metres, heights above the seat plane.
 """
 
 from __future__ import annotations

@@ -34,9 +34,13 @@ in metres):
 4. **Basal contact.** The rock points less than ``contact_tolerance`` above
    the contact plane (the ground, or the neck plane), or, where the lowest
    rock point is a little higher, within ``contact_tolerance / 2`` of that
-   lowest point: seen from above, their convex hull is the contact outline.
-   A rock whose lowest point is more than ``max_base_gap`` above the contact
-   band has no visible base.
+   lowest point. A rock whose lowest point is more than ``max_base_gap``
+   above the contact band has no visible base. The contact outline is not
+   the band (a fused reconstruction closes the thin wedge under the rock
+   there) but the rock's flank from ``tol / 2`` (or the neck over a fused
+   skirt) to ``tol / 2 + flank_band`` carried down to the seat
+   (:func:`~pbrcli.analysis.contact.flank_contact`), cut back where the seat
+   is seen (:func:`~pbrcli.analysis.contact.clip_to_seat_hole`).
 """
 
 from __future__ import annotations
@@ -122,6 +126,13 @@ class Segmenter:
     wedge_band : float
         Height (m) above the seat searched for a neck over a fused wedge
         (:func:`narrowest_slice`); 0 turns the search off.
+    flank_band : float
+        Height (m) of the flank window carried down to the seat
+        (:func:`flank_contact`); 0 takes the band as the contact (the former
+        rule, moved down the flank when ``extrapolate``).
+    seat_clip : bool
+        Cut the contact back to where the seat is seen (always to the
+        pedestal's rim).
     """
 
     def __init__(self, contact_tolerance: float = 0.03, ground_radius: float = 1.0,
