@@ -177,3 +177,14 @@ def test_rock_far_above_its_pedestal_has_no_base() -> None:
     r = FragilityAnalyzer(surface="convex_hull").step(_rock_over_pedestal(0.2), np.random.default_rng(0))
     assert r.status == "no_base" and r.alpha is None
     assert "pedestal" in r.reason and "0.2" in r.reason
+
+
+def test_error_bar_gives_no_alpha_for_a_contact_that_misses_the_plumb_point() -> None:
+    # The error bar's alphas follow the main result's rule: a plumb point outside the contact
+    # found (a contact seen in part) gives None, never a made-up 0.
+    cloud = sample_cloud(box(0.5, 0.5, 1.5), np.random.default_rng(1))
+    a = FragilityAnalyzer(surface="convex_hull")
+    inside = a._alpha_at(cloud, 0.03, np.array([0.0, 0.0, 0.75]), np.random.default_rng(0), None)
+    outside = a._alpha_at(cloud, 0.03, np.array([1.0, 0.0, 0.75]), np.random.default_rng(0), None)
+    assert inside is not None and np.degrees(inside) == pytest.approx(18.43, abs=0.5)
+    assert outside is None

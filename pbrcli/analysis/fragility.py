@@ -48,7 +48,8 @@ class FragilityResult:
     2 pedestal, 3 rock, 4 contact) and ``points`` are those points.
     ``direction`` is where the rock tips to (rad from east, counter-clockwise).
     ``alpha_half_tolerance`` / ``alpha_double_tolerance`` are alpha with the
-    contact tolerance halved and doubled (None where that segmentation fails).
+    contact tolerance halved and doubled (None where that segmentation fails or
+    its contact does not hold the centre of mass's plumb point).
     """
 
     status: str
@@ -158,7 +159,13 @@ class FragilityAnalyzer:
         z0 = _contact_plane_z(seg, com[:2])
         if com[2] <= z0:
             return None
-        return min_tipping_angle(_contact_xy(seg, pts), com, z0).alpha
+        try:
+            tip = min_tipping_angle(_contact_xy(seg, pts), com, z0)
+        except ValueError:
+            return None
+        # A plumb point outside the contact found is a contact seen in part (as for the main
+        # result): its alpha of 0 would be made up, not an error bar.
+        return tip.alpha if tip.plumb_inside else None
 
     def step(self, points: FloatArray, rng: np.random.Generator,
              axis_xy: FloatArray | None = None) -> FragilityResult:
