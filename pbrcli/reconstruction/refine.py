@@ -37,9 +37,11 @@ logged relative pose is nearly right. So
 Each frame's correction is reported as ``|t_refined - t_logged|`` (m) and
 the angle of ``R_logged^T R_refined`` (deg). A frame is ``connected`` when
 accepted odometry edges tie it to the largest group of frames: the others
-(e.g. an approach seen from far, whose few depth pixels fail the fitness
-gate) keep their logged pose relative to the anchor, decimetres off the
-rest, and are better left out of the fusion.
+(an approach seen from far, whose few depth pixels fail the fitness gate;
+a circle whose odometry failed) keep their logged placement, decimetres
+off the rest, and are better left out of the fusion (measured, after a
+rigid fit: 7.3 -> 2.3 mm on the sample flight, 29.8 -> 2.2 and 5.6 -> 1.8
+mm on two blender_field targets, 9.5 -> 2.4 mm on table A's pass).
 """
 
 from __future__ import annotations
