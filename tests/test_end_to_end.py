@@ -126,14 +126,13 @@ def test_reconstruction_accuracy_and_completeness(chain: Chain) -> None:
 
     Measured (granite_dells, default pose error, refinement on, the base
     circle 0.8 m above the highest ground under it with the gimbal at
-    15 deg): after the rigid fit accuracy 13.2 mm, completeness 99.5 %,
-    base band 98.3 %. Completeness and the base band meet the aims; the
-    accuracy aim is missed on this flight (with the base circle 0.26 m lower
-    the same chain measured 7.2 mm; with the true poses 0.7 mm: it is the
-    pose refinement's residual, docs/reconstruction.md), so the accuracy
-    assert is the achieved level with a margin. Without the base circle (the
-    authors' plan) it was 8-9 mm, 78 %, 21 %. Georeferenced, the cloud
-    inherits the log's drift (decimetres).
+    15 deg): after the rigid fit accuracy 2.3 mm, completeness 99.6 %,
+    base band 98.6 %: every aim met. (Before the refinement kept the log's
+    attitude, 0.5 deg prior, and left out the frames no odometry edge ties
+    to the rest, 16 approach frames here: 13.2 mm; with the true poses
+    0.6 mm; docs/reconstruction.md.) Without the base circle (the authors'
+    plan) it was 8-9 mm, 78 %, 21 %. Georeferenced, the cloud inherits the
+    log's drift (decimetres).
     """
     for k, pbr in enumerate(chain.truth["pbrs"]):
         t = _target_of(chain, pbr)
@@ -142,7 +141,7 @@ def test_reconstruction_accuracy_and_completeness(chain: Chain) -> None:
               f"completeness {100 * geo.completeness:.1f} %, base band {100 * geo.base_completeness:.1f} %; "
               f"after a rigid fit (moved {moved:.3f} m): accuracy {1000 * shape.accuracy:.1f} mm, "
               f"completeness {100 * shape.completeness:.1f} %, base band {100 * shape.base_completeness:.1f} %")
-        assert shape.accuracy < 0.02  # aim (1 cm) missed by 3 mm on this flight, see the docstring
+        assert shape.accuracy < 0.01  # aim met
         assert geo.accuracy < 0.25  # placement: the log's drift, not fusion error
         assert moved < 0.5
         assert shape.completeness > 0.95  # aim met

@@ -105,8 +105,12 @@ def test_quality_on_the_simulated_pbr() -> None:
     v, t, rock = _mesh(world, pbr)
     region = (np.array([cx, cy]), r_e + cfg.reconstruction.crop_margin)
     results = {}
-    for name, poses in (("true poses", truth), ("logged", logged), ("refined", refined.T_w_c)):
-        cloud = _reconstruct(cam, frames, poses, cyl, cfg)
+    # As pbrmap reconstruct does, the refined pass fuses only the frames odometry ties together.
+    keep = np.flatnonzero(refined.connected) if refined.connected is not None else np.arange(len(frames))
+    passes = (("true poses", frames, truth), ("logged", frames, logged),
+              ("refined", [frames[k] for k in keep], refined.T_w_c[keep]))
+    for name, used, poses in passes:
+        cloud = _reconstruct(cam, used, poses, cyl, cfg)
         geo = measure(cloud.points, v, t, rock, pbr.contact_z, np.random.default_rng(1), region=region)
         T = align_to_mesh(cloud.points, v, t, np.random.default_rng(2), region=region)
         shape = measure(transform_points(T, cloud.points), v, t, rock, pbr.contact_z, np.random.default_rng(1),
@@ -114,7 +118,7 @@ def test_quality_on_the_simulated_pbr() -> None:
         results[name] = (geo, shape)
         print(f"\n{name}: {len(cloud)} points; georeferenced: {_fmt(geo)}; after a rigid fit: {_fmt(shape)}"
               f" (fit moved {np.linalg.norm(T[:3, 3]):.3f} m)")
-    print(f"frames {len(truth)}; pose corrections: {refined.summary()}")
+    print(f"frames {len(truth)} ({len(keep)} fused after refinement); pose corrections: {refined.summary()}")
     geo_ref, shape_ref = results["refined"]
     _, shape_log = results["logged"]
     assert shape_ref.accuracy < 0.01

@@ -213,6 +213,7 @@ def fuse_rgbd(frames: Frames, camera: CameraModel, cfg: Config, progress: Progre
     """Refine the poses (when configured) and fuse the frames into a TSDF; the extracted surface."""
     rc = cfg.reconstruction
     T = frames.T_w_c
+    colors, depths = frames.colors, frames.depths
     t0 = time.perf_counter()
     if rc.refine_poses:
         progress("refine", 0, 1)
@@ -223,15 +224,21 @@ def fuse_rgbd(frames: Frames, camera: CameraModel, cfg: Config, progress: Progre
             "per_frame": [{"t": t, "translation_m": float(a), "rotation_deg": float(b)}
                           for t, a, b in zip(frames.stamps, res.translation_correction,
                                              res.rotation_correction_deg, strict=True)]}
+        if res.connected is not None and res.connected.any() and not res.connected.all():
+            # Frames that no accepted odometry edge ties to the rest keep their logged
+            # pose, decimetres off the refined others: fusing them would smear the surface.
+            keep = np.flatnonzero(res.connected)
+            colors, depths, T = [colors[k] for k in keep], [depths[k] for k in keep], T[keep]
         progress("refine", 1, 1)
     else:
         report["pose_corrections"] = None
     t1 = time.perf_counter()
     region = None if cylinder is None else cylinder.enlarged(rc.crop_margin)
     tsdf = TsdfIntegrator(camera, rc.voxel_size, rc.sdf_trunc_voxels, rc.depth_min, rc.depth_max, region=region)
-    n = len(frames.colors)
+    n = len(colors)
+    report["frames_fused"] = n
     for k in range(n):
-        tsdf.step(frames.colors[k], frames.depths[k], T[k])
+        tsdf.step(colors[k], depths[k], T[k])
         progress("integrate", k + 1, n)
     cloud = tsdf.extract()
     t2 = time.perf_counter()
