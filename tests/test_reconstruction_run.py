@@ -312,3 +312,20 @@ def test_run_without_camera_mount_is_a_one_line_error(tmp_path: Path, capsys: py
     assert exc.value.code == 1
     err = capsys.readouterr().err
     assert "run.json" in err and "T_b_c" in err and "Traceback" not in err
+
+
+def test_a_killed_runs_half_files_are_removed_by_the_next(tmp_path: Path) -> None:
+    """SIGKILL (or a power cut) mid-write leaves a temporary file no exit handler could remove: the next
+    reconstruct of that target, and of the RUN, removes them (only pbrmap's own temporary names)."""
+    run = make_run(tmp_path, second_target=False, n_per_circle=3)
+    out = run / "reconstructions" / "1"
+    out.mkdir(parents=True)
+    half = [out / ".dense.ply.abc123.tmp-pbrmap", run / ".targets.json.x1.tmp-pbrmap",
+            run / "points" / ".1.npy.y2.tmp-pbrmap"]
+    for p in half:
+        p.write_bytes(b"half")
+    mine = out / "notes.txt"  # not pbrmap's: left alone
+    mine.write_text("mine")
+    (o,) = reconstruct_run(run, Config(), n_jobs=1, progress=False)
+    assert o.status == "ok", o.reason
+    assert not any(p.exists() for p in half) and mine.read_text() == "mine"

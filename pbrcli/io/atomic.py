@@ -48,6 +48,33 @@ def _umask() -> int:
     return mask
 
 
+TEMPORARY_SUFFIX = ".tmp-pbrmap"
+
+
+def is_temporary(name: str) -> bool:
+    """True for the name of one of pbrmap's temporary files (``.<final name>.<random>.tmp-pbrmap``)."""
+    return name.startswith(".") and name.endswith(TEMPORARY_SUFFIX)
+
+
+def remove_temporaries(folder: Path) -> int:
+    """Remove pbrmap's temporary files directly in ``folder`` (not below it); how many there were.
+
+    Only a process killed outright (SIGKILL, power loss) leaves one: every
+    other exit removes its own. A command that is about to rewrite a
+    folder's outputs calls this first, so that a killed run's half files do
+    not stay for ever. Two commands writing the same folder at once are not
+    supported anyway.
+    """
+    n = 0
+    if folder.is_dir():
+        for p in folder.iterdir():
+            if is_temporary(p.name) and p.is_file():
+                with contextlib.suppress(FileNotFoundError):
+                    p.unlink()
+                    n += 1
+    return n
+
+
 def temporary_path(final: Path) -> Path:
     """A fresh temporary path beside ``final`` (same file system, so rename is atomic).
 
@@ -55,7 +82,7 @@ def temporary_path(final: Path) -> Path:
     is copied to other machines and users), so the mode follows the umask as
     for any file the user creates.
     """
-    fd, name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp-pbrmap", dir=final.parent)
+    fd, name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=TEMPORARY_SUFFIX, dir=final.parent)
     try:
         os.fchmod(fd, 0o666 & ~_umask())
     finally:

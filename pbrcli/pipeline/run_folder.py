@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from pbrcli import RUN_FORMAT_VERSION
 from pbrcli.config import Config, config_to_toml, load_config
 from pbrcli.errors import ConfigError, OutputError, RunFolderError
-from pbrcli.io.atomic import atomic_open, temporary_path, write_json, write_text
+from pbrcli.io.atomic import atomic_open, is_temporary, temporary_path, write_json, write_text
 
 #: Events are held this long (s of log time) so that those stamped slightly out
 #: of order (detections are logged late) are still written sorted by ``t``.
@@ -146,10 +146,6 @@ RUN_ENTRIES = frozenset({"run.json", "config.toml", "targets.json", "events.json
 _STALE = ("points", "plans", "reconstructions", "report", "evaluation")
 
 
-def _is_temporary(name: str) -> bool:
-    return name.startswith(".") and name.endswith(".tmp-pbrmap")
-
-
 def prepare_run_folder(folder: str | Path) -> Path:
     """Make ``folder`` ready for a new replay and return it.
 
@@ -165,20 +161,20 @@ def prepare_run_folder(folder: str | Path) -> Path:
         raise OutputError("exists and is not a folder", path)
     if path.is_dir():
         names = [p.name for p in path.iterdir()]
-        foreign = sorted(n for n in names if n not in RUN_ENTRIES and not _is_temporary(n))
+        foreign = sorted(n for n in names if n not in RUN_ENTRIES and not is_temporary(n))
         if foreign:
             raise OutputError(f"folder is not empty and is not a RUN folder (it holds {foreign[0]!r}); "
                               "choose another -o", path)
         # Only RUN names is not enough: a folder of the user's holding just a report/ or points/
         # would be emptied. A RUN has run.json; an interrupted replay has left its config.toml
         # (written first) or pbrmap's temporary files.
-        if names and not ({"run.json", "config.toml"} & set(names) or any(_is_temporary(n) for n in names)):
+        if names and not ({"run.json", "config.toml"} & set(names) or any(is_temporary(n) for n in names)):
             raise OutputError(f"folder is not empty and is not a RUN folder (it holds {sorted(names)[0]!r} "
                               "but no run.json or config.toml); choose another -o", path)
         try:
             (path / "run.json").unlink(missing_ok=True)  # first: an interrupted replay must not look complete
             for name in names:
-                if _is_temporary(name):
+                if is_temporary(name):
                     (path / name).unlink(missing_ok=True)
             for sub in _STALE:
                 if (path / sub).is_dir():

@@ -39,7 +39,7 @@ import numpy as np
 from pbrcli import RUN_FORMAT_VERSION
 from pbrcli.config import Config, config_to_dict
 from pbrcli.errors import RunFolderError
-from pbrcli.io.atomic import atomic_open, write_json
+from pbrcli.io.atomic import atomic_open, remove_temporaries, write_json
 from pbrcli.io.clouds import read_ply
 from pbrcli.pipeline.run_folder import RunFolder, jsonable, load_run
 from pbrcli.reconstruction.frames import mapping_windows
@@ -202,7 +202,8 @@ def run_jobs(jobs: Sequence[TargetJob], n_jobs: int, progress: bool, pinned: boo
                 bars.update(job.target_id, str(reports[job.target_id]["status"]), 1, 1)
         else:
             ctx = mp.get_context("spawn")
-            with ctx.Manager() as manager:
+            held = _HeldSigint()
+            with held, ctx.Manager() as manager:
                 queue = manager.Queue()
                 stop = threading.Event()
 
@@ -223,6 +224,7 @@ def run_jobs(jobs: Sequence[TargetJob], n_jobs: int, progress: bool, pinned: boo
                                              initargs=(cpus, ctx.Value("i", 0))) as pool:
                         futures = {pool.submit(_worker, job, queue): job for job in jobs}
                         try:
+                            held.release()  # a Ctrl-C during the start-up is raised here
                             for fut in as_completed(futures):
                                 tid = futures[fut].target_id
                                 reports[tid] = fut.result()
@@ -239,6 +241,47 @@ def run_jobs(jobs: Sequence[TargetJob], n_jobs: int, progress: bool, pinned: boo
     finally:
         bars.close()
     return [reports[j.target_id] for j in jobs]
+
+
+class _HeldSigint:
+    """Holds SIGINT back while the manager and the pool start, then raises it where workers can be stopped.
+
+    A KeyboardInterrupt in the middle of ``Manager()`` or the pool's start
+    can leave a child process that nothing will stop, and the interpreter's
+    exit then waits for it for ever (measured: a ``kill -INT`` that landed
+    1.5 s into a reconstruct on a loaded machine, and the command hung). So
+    the signal is noted, and :meth:`release` raises it once the workers
+    exist and :func:`_stop_workers` can reach them. Outside the main thread
+    (no signal handlers there) it does nothing.
+    """
+
+    def __init__(self) -> None:
+        self.pending = False
+        self._old: Any = None
+        self._active = False
+
+    def __enter__(self) -> _HeldSigint:
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._note)
+            self._active = True
+        return self
+
+    def _note(self, signum: int, frame: Any) -> None:
+        self.pending = True
+
+    def release(self) -> None:
+        """Restore the earlier handler; raise KeyboardInterrupt if a Ctrl-C came meanwhile and it would have."""
+        if not self._active:
+            return
+        signal.signal(signal.SIGINT, self._old)
+        self._active = False
+        if self.pending and self._old is signal.default_int_handler:
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc: object) -> None:
+        if self._active:  # left before release (an error in the start-up): just restore
+            signal.signal(signal.SIGINT, self._old)
+            self._active = False
 
 
 def _stop_workers(pool: ProcessPoolExecutor, futures: Mapping[Any, Any]) -> None:
@@ -317,6 +360,8 @@ def reconstruct_run(run_path: str | Path, cfg: Config, method: str | None = None
     """Reconstruct the targets of a RUN; one :class:`Outcome` per target considered."""
     run = load_run(run_path)
     run.poses()  # a missing or damaged poses.npy: one RunFolderError here, not an error in every worker
+    for folder in (run.path, run.path / "points"):  # what a killed update_run left half written
+        remove_temporaries(folder)
     chosen = method or cfg.reconstruction.method
     jobs = build_jobs(run, cfg, chosen, ids)
     todo, outcomes, done = [], {}, []

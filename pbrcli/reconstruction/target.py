@@ -25,7 +25,7 @@ from pbrcli.data import Image
 from pbrcli.errors import BadMessage
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.mount import MountTrack
-from pbrcli.io.atomic import write_json
+from pbrcli.io.atomic import remove_temporaries, write_json
 from pbrcli.io.clouds import Cloud, write_laz, write_ply
 from pbrcli.reconstruction import NotReconstructed
 from pbrcli.reconstruction.clean import BCylinder, CloudCleaner
@@ -297,6 +297,7 @@ def reconstruct_target(job: TargetJob, progress: Progress | None = None) -> dict
         "b_cylinder": job.b_cylinder, "mapping_windows": [[a, b if np.isfinite(b) else None] for a, b in job.windows],
         "timings_s": {},
     }
+    remove_temporaries(job.out_dir)  # a killed earlier run's half files: this one rewrites them all
     t0 = time.perf_counter()
     prog("read", 0, 1)
     try:
