@@ -103,10 +103,9 @@ def test_simulated_pbr_alpha_volume_com(world: World, index: int) -> None:
     assert res.ok, res.reason
     assert res.on_pedestal
     assert res.contact_z == pytest.approx(truth["contact_z"], abs=0.01)
-    # Measured errors on these five: -0.05, -0.04, -3.26, +0.72, +0.64 deg (the former band rule:
-    # 0.14, 0.82, -1.37, 0.34, 1.29). On a clean cloud the seat is seen up to the contact and
-    # the seen-seat cut decides; on PBR 2 it cuts one bearing too far in (-1.55 deg with
-    # another RANSAC draw of the same seat plane): see docs/fragility.md.
+    # Measured errors on these five (rocks undercut at 30 deg, 2026-12-13): -0.30, -0.37, -2.01,
+    # -1.24, -0.63 deg. On a clean cloud the seat is seen up to the contact and the seen-seat
+    # cut decides; on PBR 2 it cuts one bearing too far in: see docs/fragility.md.
     assert res.alpha_deg == pytest.approx(truth["alpha_deg"], abs=1.5 if index != 2 else 3.5)
     assert res.volume == pytest.approx(truth["volume"], rel=0.05)
     assert res.centre_of_mass is not None
@@ -137,10 +136,10 @@ def fused_cloud(pbr: PbrModel, world: World, rng: np.random.Generator) -> np.nda
 
 
 def test_simulated_pbrs_under_a_fused_wedge(world: World) -> None:
-    # Measured (contact only, true centre of mass): the flank carried down errs +1.20, -0.18,
-    # +4.05, +2.16, +5.46 deg, the former band rule +1.65, +2.34, +7.48, +3.40, +10.35: these
-    # rocks' undersides hover within a few mm of the seat for cm beyond the true contact
-    # (docs/fragility.md), which no reconstruction resolves.
+    # Measured (contact only, true centre of mass; rocks undercut at 30 deg so that the contact is
+    # an edge, 2026-12-13): the flank carried down errs +0.68, -1.35, +0.60, -1.55, +0.86 deg,
+    # the band rule +1.18, +0.07, +0.41, +0.55, -0.01. Before the undercut (undersides hovering
+    # a millimetre above the seat for cm beyond the facet) they were up to +5.5 and +10.4 deg.
     from pbrcli.analysis.segmentation import Segmenter
     from pbrcli.analysis.tipping import min_tipping_angle
 
@@ -155,5 +154,5 @@ def test_simulated_pbrs_under_a_fused_wedge(world: World) -> None:
             alpha = min_tipping_angle(s.contact_xy, com, float(s.seat.z_at(com[:2]))).alpha
             errors[name].append(float(np.degrees(alpha)) - truth["alpha_deg"])
     flank, band = np.array(errors["flank"]), np.array(errors["band"])
-    assert np.all(flank > -1.0) and np.all(flank < 6.5)
-    assert np.abs(flank).mean() < 3.2 < 4.0 < np.abs(band).mean()
+    assert np.all(np.abs(flank) < 2.0) and np.all(np.abs(band) < 2.0)
+    assert np.abs(flank).mean() < 1.2 and np.abs(band).mean() < 1.2

@@ -125,3 +125,42 @@ def test_seeds_whose_rocks_come_down_on_a_corner_still_build(seed: int) -> None:
         assert p["alpha_deg"] >= MIN_ALPHA_DEG
     for pbr in world.pbrs:
         assert len(pbr.contact_xy) >= 3
+
+
+def test_undercut_makes_the_contact_an_edge_at_the_flank_angle() -> None:
+    from pbrcli.sim.shapes import polygon_distance, undercut
+
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    pts = np.array([[0.5, 0.5], [2.0, 0.5], [2.0, 2.0], [-0.3, 0.2]])
+    np.testing.assert_allclose(polygon_distance(pts, square), [0.0, 1.0, np.sqrt(2.0), 0.3], atol=1e-12)
+    # A flat-bottomed slab whose underside hovers 1 mm above the seat beyond its 1 m facet.
+    facet = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    rim = np.array([[1.2, 0.5, 0.001], [-0.4, 0.5, 0.001], [0.5, 0.5, 0.5]])
+    v = np.vstack([facet, rim])
+    mask = np.arange(len(v)) < 4
+    out = undercut(v, mask, 0.0, 30.0)
+    np.testing.assert_allclose(out[:4], facet)
+    np.testing.assert_allclose(out[4:6, 2], np.tan(np.radians(30.0)) * np.array([0.2, 0.4]))
+    assert out[6, 2] == 0.5  # above the flank already: untouched
+    np.testing.assert_array_equal(undercut(v, mask, 0.0, 0.0), v)
+
+
+def test_simulated_contact_is_well_defined() -> None:
+    # With the default 30 deg undercut, the rock's section 2 mm above its seat gives nearly the
+    # contact's alpha (without it: up to 2.3 deg more on the shipped scenarios, docs/fragility.md).
+    from pbrcli.analysis.tipping import min_tipping_angle
+
+    world = build_world(parse(BASE))  # type: ignore[arg-type]
+    pbr = world.pbrs[0]
+    truth = world_truth(world)["pbrs"][0]
+    v, t = pbr.rock.vertices, pbr.rock.triangles
+    rng = np.random.default_rng(0)
+    f = rng.integers(0, len(t), 400_000)
+    a, b = rng.random(len(f)), rng.random(len(f))
+    flip = a + b > 1
+    a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
+    tri = v[t[f]]
+    pts = tri[:, 0] + a[:, None] * (tri[:, 1] - tri[:, 0]) + b[:, None] * (tri[:, 2] - tri[:, 0])
+    low = pts[pts[:, 2] <= truth["contact_z"] + 0.002, :2]
+    alpha = np.degrees(min_tipping_angle(low, np.array(truth["centre_of_mass"]), truth["contact_z"]).alpha)
+    assert 0.0 <= alpha - truth["alpha_deg"] < 0.6

@@ -111,7 +111,47 @@ def summarise(results: list[dict[str, Any]]) -> tuple[str, dict[str, Any]]:
                     else f"missed PBRs {s['missed_pbrs']}")
             lines.append(f"  - seed {r['seed']}: {100 * (s[fig] or 0):.1f} % ({what})")
             misses.append({"seed": r["seed"], "stage": stage, "figure": fig, "value": s[fig]})
-    return "\n".join(lines) + "\n", {"table": table, "misses": misses, "seeds": [r["seed"] for r in results]}
+    alpha_lines, alpha = _alpha_summary(done)
+    lines += alpha_lines
+    return "\n".join(lines) + "\n", {"table": table, "misses": misses, "alpha": alpha,
+                                      "seeds": [r["seed"] for r in results]}
+
+
+ALPHA_GOAL_DEG = 3.0  # issue 7: alpha within 3 degrees of the truth for every PBR
+
+
+def _alpha_summary(done: list[dict[str, Any]]) -> tuple[list[str], dict[str, Any]]:
+    """The report's alpha against the truth over every seed's PBRs: how many within 3 deg, mean |error|, worst.
+
+    A PBR without an alpha (not mapped, not reconstructed, or refused by the
+    analysis, e.g. "no base") counts against the goal and is listed with its status.
+    """
+    rows = [(r["seed"], p) for r in done for p in r.get("pbrs", [])]
+    errors = [(abs(p["alpha_error_deg"]), seed, p["pbr_id"]) for seed, p in rows
+              if p.get("alpha_error_deg") is not None]
+    within = sum(1 for e, _, _ in errors if e <= ALPHA_GOAL_DEG)
+    lines = ["", "## Alpha against the truth", ""]
+    data: dict[str, Any] = {"pbrs": len(rows), "with_alpha": len(errors), "within_goal": within,
+                            "goal_deg": ALPHA_GOAL_DEG, "mean_abs_error_deg": None, "worst": None, "outside": []}
+    if not rows:
+        return lines + ["no PBR in any evaluated seed"], data
+    lines.append(f"- {len(errors)} of {len(rows)} PBRs with an alpha; {within} of {len(rows)} within "
+                 f"{ALPHA_GOAL_DEG:.0f} deg of the truth")
+    if errors:
+        mean = sum(e for e, _, _ in errors) / len(errors)
+        worst = max(errors)
+        data["mean_abs_error_deg"], data["worst"] = mean, {"error_deg": worst[0], "seed": worst[1], "pbr": worst[2]}
+        lines.append(f"- mean |error| {mean:.2f} deg; worst {worst[0]:.2f} deg (seed {worst[1]}, PBR {worst[2]})")
+    for seed, p in rows:
+        err = p.get("alpha_error_deg")
+        if err is not None and abs(err) <= ALPHA_GOAL_DEG:
+            continue
+        what = (f"{err:+.2f} deg" if err is not None
+                else f"no alpha ({p.get('report_status') or p.get('best_stage') or 'not found'})")
+        lines.append(f"  - seed {seed}, PBR {p['pbr_id']}: {what}")
+        data["outside"].append({"seed": seed, "pbr": p["pbr_id"], "error_deg": err,
+                                "status": p.get("report_status")})
+    return lines, data
 
 
 def main(argv: Sequence[str] | None = None) -> int:

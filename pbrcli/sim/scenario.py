@@ -60,7 +60,7 @@ SCHEMA: dict[str, dict[str, _Spec]] = {
     "pbr": {
         "position": (None, None, None), "size": (1.2, 0.1, 20.0), "aspect": (0.8, 0.2, 5.0),
         "pedestal_height": (0.6, 0.1, 20.0), "pedestal_size": (None, 0.1, 40.0),
-        "contact_fraction": (0.3, 0.05, 0.9), "tilt_deg": (None, 0.0, 30.0),
+        "contact_fraction": (0.3, 0.05, 0.9), "contact_flank_deg": (30.0, 0.0, 80.0), "tilt_deg": (None, 0.0, 30.0),
         "mesh": (None, None, None), "mesh_scale": (1.0, 1e-3, 1e3),
     },
     "distractor": {

@@ -133,6 +133,46 @@ def flatten_below(vertices: FloatArray, z_cut: float) -> tuple[FloatArray, NDArr
     return out, moved
 
 
+def undercut(vertices: FloatArray, facet: NDArray[np.bool_], z_cut: float, flank_deg: float,
+             ) -> FloatArray:
+    """Raise the underside around a flat basal facet so that it leaves the seat at ``flank_deg``.
+
+    Each vertex at horizontal distance ``s`` (m) outside the facet's convex
+    outline is lifted to at least ``z_cut + s tan(flank_deg)``: the rock then
+    meets its seat along a clear edge, as an eroded PBR does, instead of
+    hovering a millimetre above it for centimetres beyond the facet, where
+    the contact (and so alpha) would be defined by less than any sensor
+    resolves. The lower surface stays a graph over the ground for a
+    star-shaped rock, so the mesh remains closed and unfolded.
+    ``flank_deg = 0`` leaves the rock as it is.
+    """
+    if flank_deg <= 0.0:
+        return vertices.copy()
+    distance = polygon_distance(vertices[:, :2], vertices[facet, :2])
+    out = vertices.copy()
+    out[:, 2] = np.maximum(out[:, 2], z_cut + np.tan(np.radians(flank_deg)) * distance)
+    out[facet, 2] = z_cut
+    return out
+
+
+def polygon_distance(points: FloatArray, outline_points: FloatArray) -> FloatArray:
+    """Horizontal distance (m) from each xy point to the convex hull of ``outline_points``; 0 inside.
+
+    Outside a convex polygon the distance is the smallest distance to one of
+    its edges taken as segments (vectorised over points x edges).
+    """
+    from scipy.spatial import ConvexHull
+
+    hull = ConvexHull(outline_points)
+    a = outline_points[hull.vertices]
+    ab = np.roll(a, -1, axis=0) - a
+    t = np.clip(np.einsum("pej,ej->pe", points[:, None, :] - a[None], ab) / np.einsum("ej,ej->e", ab, ab),
+                0.0, 1.0)
+    dist = np.linalg.norm(points[:, None, :] - (a[None] + t[..., None] * ab[None]), axis=2).min(axis=1)
+    inside = np.all(points @ hull.equations[:, :2].T + hull.equations[:, 2] <= 0.0, axis=1)
+    return np.where(inside, 0.0, dist)
+
+
 def flatten_above(vertices: FloatArray, z_cut: float) -> tuple[FloatArray, NDArray[np.bool_]]:
     """Move every vertex above ``z_cut`` onto the plane z = z_cut; also return which moved."""
     moved = vertices[:, 2] > z_cut

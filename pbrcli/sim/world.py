@@ -44,6 +44,7 @@ from pbrcli.sim.shapes import (
     rotation_tilt,
     sphere_grid,
     superquadric,
+    undercut,
 )
 
 FloatArray = NDArray[np.float64]
@@ -189,7 +190,7 @@ def _fibonacci_sphere(n: int) -> FloatArray:
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
 
 
-def _settle(v: FloatArray, tris: NDArray[np.int32], fraction: float,
+def _settle(v: FloatArray, tris: NDArray[np.int32], fraction: float, flank_deg: float = 0.0,
             ) -> tuple[FloatArray, NDArray[np.bool_], float]:
     """Let a rock come to rest on its lowest side, then cut its flat basal contact.
 
@@ -224,6 +225,7 @@ def _settle(v: FloatArray, tris: NDArray[np.int32], fraction: float,
     for _ in range(40):
         cut = _cut_for_contact(w, fraction)
         wc, flat = flatten_below(w, cut)
+        wc = undercut(wc, flat, cut, flank_deg)
         _, c = mesh_mass_properties(wc, tris.astype(np.int64))
         alpha = min_tipping_angle(wc[flat, :2], c, cut).alpha
         if best is None or alpha > best[0]:
@@ -278,7 +280,7 @@ def _pbr(index: int, item: dict[str, Any], rng: np.random.Generator, hf: Heightf
         _, _, tris = sphere_grid(32, 64)
         cols = None
     v, flat, cut = _settle(v0 @ rotation_tilt(float(tilt_max), azimuth, yaw).T, tris,
-                           float(item["contact_fraction"]))
+                           float(item["contact_fraction"]), float(item["contact_flank_deg"]))
     base_centre = v[flat, :2].mean(axis=0)
     # Pedestal: a knob centred on the ground, its top cut flat at pedestal_height.
     h = float(item["pedestal_height"])
