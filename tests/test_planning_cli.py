@@ -120,3 +120,20 @@ def test_target_above_search_altitude_needs_a_start(tmp_path: Path) -> None:
     out = run(str(t), "-o", str(tmp_path / "out"), "--start", "20,0,45")
     assert out.returncode == 0, out.stderr
     assert json.loads((tmp_path / "out" / "plan.json").read_text())["kind"] == "mapping"
+
+
+def test_mapping_plan_has_the_base_circle_where_the_ground_is_known(tmp_path: Path) -> None:
+    cyl = {"centre": [10, 0], "z_min": 0, "z_max": 2, "radius": 1}
+    plain = write(tmp_path / "rock.json", {"b_cylinder": cyl})
+    with_ground = write(tmp_path / "rock_g.json", {"b_cylinder": cyl, "ground_z": -0.5})
+    circles = {}
+    for name, target, extra in (("plain", plain, []), ("given", plain, ["--ground-z", "-0.5"]),
+                                ("file", with_ground, [])):
+        out = run(str(target), "-o", str(tmp_path / name), *extra)
+        assert out.returncode == 0, out.stderr
+        assert ("no base circle" in out.stdout) == (name == "plain")
+        data = json.loads((tmp_path / name / "plan.json").read_text())
+        circles[name] = (data["n_circles"], round(data["keypoints"][1][2], 3))
+    assert circles["given"] == circles["file"]
+    assert circles["given"][0] == circles["plain"][0] + 1
+    assert circles["given"][1] == 1.0  # the base circle: z_min + 1 m, above -0.5 + 0.8

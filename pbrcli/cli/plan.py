@@ -80,9 +80,13 @@ def command() -> None:
 @click.option("--origin", default=None, metavar="LAT,LON,ALT", help="GPS origin of the local frame (home).")
 @click.option("--start", default=None, metavar="X,Y,Z",
               help="UAV position when the plan starts [default: on the estimation circle, east of the target].")
+@click.option("--ground-z", type=float, default=None, metavar="Z",
+              help="Highest ground (m, local frame) under the mapping circles, for the base circle "
+                   "[default: the target file's ground_z; without one the plan has no base circle].")
 @config_options
 def target_command(target: Path, target_id: int | None, output: Path | None, kind: str, origin: str | None,
-                   start: str | None, config_path: Path | None, overrides: tuple[str, ...]) -> None:
+                   start: str | None, ground_z: float | None, config_path: Path | None,
+                   overrides: tuple[str, ...]) -> None:
     """Estimation circle or mapping circles for one target, with the minimum-snap trajectory."""
     from pbrcli.planning.estimation import estimation_radius
     from pbrcli.planning.export import write_plan
@@ -114,7 +118,10 @@ def target_command(target: Path, target_id: int | None, output: Path | None, kin
         assert cyl is not None
         cam = tg.camera or CameraModel.from_fov(cfg.camera.width, cfg.camera.height, cfg.camera.hfov_deg)
         hfov = 2.0 * math.atan2(cam.width / 2.0, cam.fx)
-        plan = plan_mapping(cyl, start_xyz, cfg.motion, hfov, cam.vfov, target_id=tg.target_id)
+        ground = ground_z if ground_z is not None else tg.ground_z
+        plan = plan_mapping(cyl, start_xyz, cfg.motion, hfov, cam.vfov, target_id=tg.target_id, ground_z=ground)
+        if cfg.motion.base_circle and ground is None:
+            click.echo("no ground height known: no base circle (pass --ground-z Z)")
     if output is None:
         name = str(tg.target_id) if tg.target_id is not None else target.stem
         output = target.parent / "plans" / name / kind

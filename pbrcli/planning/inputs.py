@@ -10,7 +10,12 @@ Target files, any of:
 - ``{"points": [[x, y, z], ...]}`` (a b-cylinder is fitted);
 - ``{"centre": [x, y, z]}`` (estimation only).
 
-Any of them may carry ``"gps_origin": {"latitude", "longitude", "altitude"}``.
+Any of them may carry ``"gps_origin": {"latitude", "longitude", "altitude"}``
+and (but for targets.json) ``"ground_z"`` (m, local frame: the highest ground
+under the mapping circles, for the base circle). A RUN's take-off height is
+not used for it: the ground at a rock can lie metres above or below the
+take-off point (blender_field: -1.9 to +2.2 m), and a base circle kept
+0.8 m above the wrong ground could be flown into the hill.
 
 Regions: GeoJSON (a Polygon, or a Feature / FeatureCollection whose first
 feature is a Polygon; the outer ring, WGS84 longitude, latitude), converted
@@ -21,6 +26,7 @@ altitude 0); or ``{"polygon": [[x, y], ...]}`` in local metres.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,6 +52,7 @@ class TargetInput:
     origin: GeoOrigin | None
     camera: CameraModel | None
     run_dir: Path | None
+    ground_z: float | None = None  # m, the highest ground under the mapping circles (the file's ground_z)
 
 
 def read_json(path: Path) -> Any:
@@ -116,14 +123,20 @@ def load_target(path: Path, target_id: int | None = None) -> TargetInput:
     if data.get("b_cylinder") is not None:
         cyl = _cylinder(data["b_cylinder"], path)
         centre = _vec3(data["centre"], "centre", path) if data.get("centre") is not None else cyl.centre_3d
-        return TargetInput(centre, cyl, _id(data), origin, None, None)
+        return TargetInput(centre, cyl, _id(data), origin, None, None, _ground_z(data))
     if data.get("points") is not None:
         cyl = _fit(data["points"], path)
         centre = np.asarray(data["points"], dtype=float).mean(axis=0)
-        return TargetInput(centre, cyl, _id(data), origin, None, None)
+        return TargetInput(centre, cyl, _id(data), origin, None, None, _ground_z(data))
     if data.get("centre") is not None:
-        return TargetInput(_vec3(data["centre"], "centre", path), None, _id(data), origin, None, None)
+        return TargetInput(_vec3(data["centre"], "centre", path), None, _id(data), origin, None, None,
+                           _ground_z(data))
     raise PlanError("target file has none of 'targets', 'b_cylinder', 'points' or 'centre'", path)
+
+
+def _ground_z(data: Any) -> float | None:
+    v = data.get("ground_z") if isinstance(data, dict) else None
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
 
 
 def _id(data: dict[str, Any]) -> int | None:
