@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.reconstruction.rgbd import TsdfIntegrator
@@ -65,3 +66,41 @@ def test_a_contact_seen_on_one_flank_only_gives_no_alpha() -> None:
     assert part.status == "partial_contact", (part.status, part.alpha_deg, part.reason)
     assert part.alpha is None and part.volume is None
     assert "reconstructed only in part" in part.reason
+
+
+def test_a_contact_seen_on_too_small_an_arc_gives_no_alpha() -> None:
+    """A closed-loop reconstruction (blender_field seed 0, no base circle) saw the flank near the
+    seat on 12 to 27 of 48 bearings, 146 to 172 deg unseen round the plumb point, and the hull
+    chord across the gap gave alphas of 0.7 to 3.6 deg for truths of 10 to 11: made up. A contact
+    seen on less than 270 deg of its plumb point is now reported as seen in part."""
+    from test_analysis_sim import SCENARIO, pbr_cloud
+
+    from pbrcli.analysis.fragility import FragilityAnalyzer, unseen_arc_deg
+    from pbrcli.sim.scenario import parse_scenario
+    from pbrcli.sim.truth import pbr_truth
+    from pbrcli.sim.world import build_world
+
+    ring = np.column_stack([np.cos(np.radians(np.arange(0, 360, 7.5))), np.sin(np.radians(np.arange(0, 360, 7.5)))])
+    assert unseen_arc_deg(ring, np.zeros(2)) == pytest.approx(7.5)
+    assert unseen_arc_deg(ring[ring[:, 1] >= -1e-9], np.zeros(2)) == pytest.approx(180.0)
+    assert unseen_arc_deg(np.zeros((0, 2)), np.zeros(2)) == 360.0
+
+    w = build_world(parse_scenario(SCENARIO, Path("fragility_test.toml")))
+    pbr = w.pbrs[1]
+    truth = pbr_truth(pbr, w)
+    cloud = pbr_cloud(pbr, w, np.random.default_rng(1))
+    axis = np.array(truth["b_cylinder"]["centre"][:2])
+    analyser = FragilityAnalyzer(surface="convex_hull")
+    assert analyser.step(cloud, np.random.default_rng(0), axis).ok
+    # Hide the rock's lowest 10 cm on a 150 deg sector (bearings 105 to 255 deg from the contact's middle).
+    c = pbr.contact_xy.mean(axis=0)
+    bearing = np.degrees(np.arctan2(cloud[:, 1] - c[1], cloud[:, 0] - c[0])) % 360.0
+    near = (cloud[:, 2] > pbr.contact_z + 1e-4) & (cloud[:, 2] < pbr.contact_z + 0.10)
+    rock_xy = np.hypot(*(cloud[:, :2] - c).T) < 1.0
+    part = analyser.step(cloud[~(near & rock_xy & (bearing > 105) & (bearing < 255))], np.random.default_rng(0), axis)
+    assert part.status == "partial_contact", (part.status, part.alpha_deg, part.reason)
+    assert part.alpha is None and "unseen" in part.reason
+    # Allowing any arc, the same cloud gives the chord's alpha, well below the truth.
+    chord = FragilityAnalyzer(surface="convex_hull", max_unseen_deg=360.0).step(
+        cloud[~(near & rock_xy & (bearing > 105) & (bearing < 255))], np.random.default_rng(0), axis)
+    assert chord.ok and chord.alpha_deg is not None and chord.alpha_deg < truth["alpha_deg"] - 1.0

@@ -122,6 +122,22 @@ def _contact_xy(seg: Segmentation, pts: FloatArray) -> FloatArray:
     return np.asarray(pts[seg.contact_mask, :2])
 
 
+def unseen_arc_deg(contact_xy: FloatArray, centre_xy: FloatArray) -> float:
+    """The widest arc (deg) round ``centre_xy`` holding no contact point: 360 minus the arc the contact is seen on.
+
+    Bearings ``atan2(y - cy, x - cx)`` of the contact points, sorted; the
+    largest difference between neighbours (the last to the first plus 360
+    deg included). A contact seen all round leaves a few degrees (48 bearings:
+    7.5); a contact seen from one side leaves 180 or more.
+    """
+    d = np.asarray(contact_xy, dtype=float) - np.asarray(centre_xy, dtype=float)[:2]
+    if len(d) == 0:
+        return 360.0
+    a = np.sort(np.arctan2(d[:, 1], d[:, 0]))
+    gaps = np.diff(np.concatenate([a, a[:1] + 2.0 * np.pi]))
+    return float(np.degrees(gaps.max()))
+
+
 def _contact_plane_z(seg: Segmentation, xy: FloatArray) -> float:
     if seg.seat is not None:
         return float(seg.seat.z_at(xy))
@@ -138,7 +154,8 @@ class FragilityAnalyzer:
 
     def __init__(self, contact_tolerance: float = 0.03, density: float = 2700.0,
                  ground_radius: float = 1.0, surface: str = "poisson", neck_ratio: float = 0.75,
-                 min_points: int = 200, n_directions: int = 72, max_base_gap: float = 0.10) -> None:
+                 min_points: int = 200, n_directions: int = 72, max_base_gap: float = 0.10,
+                 max_unseen_deg: float = 90.0) -> None:
         self.tol = contact_tolerance
         self.density = density
         self.ground_radius = ground_radius
@@ -146,6 +163,7 @@ class FragilityAnalyzer:
         self.min_points = min_points
         self.n_directions = n_directions
         self.max_base_gap = max_base_gap
+        self.max_unseen_deg = max_unseen_deg
         self.builder = SolidBuilder(surface)
 
     def _segmenter(self, tol: float) -> Segmenter:
@@ -163,9 +181,10 @@ class FragilityAnalyzer:
             tip = min_tipping_angle(_contact_xy(seg, pts), com, z0)
         except ValueError:
             return None
-        # A plumb point outside the contact found is a contact seen in part (as for the main
-        # result): its alpha of 0 would be made up, not an error bar.
-        return tip.alpha if tip.plumb_inside else None
+        # A plumb point outside the contact found, or a contact seen on too small an arc, is a
+        # contact seen in part (as for the main result): its alpha would be made up, not an error bar.
+        seen = tip.plumb_inside and unseen_arc_deg(_contact_xy(seg, pts), com[:2]) <= self.max_unseen_deg
+        return tip.alpha if seen else None
 
     def step(self, points: FloatArray, rng: np.random.Generator,
              axis_xy: FloatArray | None = None) -> FragilityResult:
@@ -201,6 +220,14 @@ class FragilityAnalyzer:
                 f"the centre of mass's plumb point lies outside the reconstructed contact "
                 f"({len(contact_xy)} points): a standing rock's lies inside its contact, so the contact "
                 f"was reconstructed only in part"))
+        unseen = unseen_arc_deg(contact_xy, com[:2])
+        if unseen > self.max_unseen_deg:
+            # Where the flank near the seat was not seen, the outline is a hull chord across the
+            # unseen side, and the smallest alpha is that chord's: a number made up by the gap.
+            return replace(base, status="partial_contact", reason=(
+                f"the contact was seen round only {360.0 - unseen:.0f} deg of the centre of mass's plumb "
+                f"point ({len(contact_xy)} points; {unseen:.0f} deg unseen, more than {self.max_unseen_deg:g}): "
+                f"the alpha across the unseen side would be made up"))
         theta, alpha_theta = alpha_by_direction(tip, com, z0, self.n_directions)
         x, y = outline[:, 0], outline[:, 1]
         area = 0.5 * float(np.abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
