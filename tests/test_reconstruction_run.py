@@ -195,6 +195,20 @@ def test_without_motion_events_frames_are_chosen_by_visibility(tmp_path: Path) -
     assert rep["selection"] == "visibility" and rep["frames_used"] == 12
 
 
+def test_a_mapping_pass_the_uav_did_not_fly_falls_back_to_the_frames_that_see_the_target(tmp_path: Path) -> None:
+    # blender_field's scripted survey: the replay decided a mapping pass for PBR 1 while the UAV
+    # flew elsewhere (40 frames, all their depth beyond range): "too few usable frames: 0".
+    run = make_run(tmp_path, second_target=False, n_per_circle=6)
+    ev = [{"t": 10.0, "kind": "motion", "from": "estimation", "to": "mapping", "target": 1, "reason": "converged"},
+          {"t": 20.0, "kind": "motion", "from": "mapping", "to": "search", "target": 1, "reason": "done"}]
+    (run / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in ev))
+    (o,) = reconstruct_run(run, Config(), n_jobs=1, progress=False)
+    assert o.status == "ok", o.reason
+    rep = json.loads((run / "reconstructions" / "1" / "reconstruction.json").read_text())
+    assert rep["selection"] == "visibility" and rep["frames_used"] == 12
+    assert rep["frames"]["mapping_pass_used"] == 0 and rep["mapping_windows"] == [[10.0, 20.0]]
+
+
 @pytest.mark.parametrize("kind", ["no_depth_match", "unknown_encoding", "few_frames", "no_depth_topic"])
 def test_bad_input_is_reported_not_raised(tmp_path: Path, kind: str) -> None:
     kw: dict[str, object] = {"second_target": False, "n_per_circle": 3}

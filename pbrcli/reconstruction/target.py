@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -126,7 +126,26 @@ def job_mount(job: TargetJob, camera: CameraModel) -> MountTrack:
 
 
 def load_frames(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bool) -> Frames:
-    """Read, decode, pair and pose the target's frames (see the module text)."""
+    """Read, decode, pair and pose the target's frames (see the module text).
+
+    The mapping pass first; when it leaves fewer than
+    ``reconstruction.min_frames`` usable frames, the UAV did not fly the
+    pass the decisions describe (a scripted survey, an operator's own
+    path: the camera looked elsewhere in that window), and the frames that
+    see the b-cylinder anywhere in the log are taken instead, as for a log
+    without decisions. ``counts["mapping_pass_used"]`` then says how many
+    the pass had.
+    """
+    frames = _load_frames(job, cfg, camera, need_depth)
+    if job.windows and len(frames.colors) < cfg.reconstruction.min_frames:
+        seen = _load_frames(replace(job, windows=[]), cfg, camera, need_depth)
+        if len(seen.colors) > len(frames.colors):
+            seen.counts["mapping_pass_used"] = len(frames.colors)
+            return seen
+    return frames
+
+
+def _load_frames(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bool) -> Frames:
     from pbrcli.io.logs import open_log
 
     rc = cfg.reconstruction
