@@ -197,7 +197,8 @@ def test_without_motion_events_frames_are_chosen_by_visibility(tmp_path: Path) -
 
 def test_a_mapping_pass_the_uav_did_not_fly_falls_back_to_the_frames_that_see_the_target(tmp_path: Path) -> None:
     # blender_field's scripted survey: the replay decided a mapping pass for PBR 1 while the UAV
-    # flew elsewhere (40 frames, all their depth beyond range): "too few usable frames: 0".
+    # flew elsewhere (40 frames, all their depth beyond range): "too few usable frames: 0"; and
+    # PBR 5's pass held 80 of the 138 frames that see it (its contact seen on one side).
     run = make_run(tmp_path, second_target=False, n_per_circle=6)
     ev = [{"t": 10.0, "kind": "motion", "from": "estimation", "to": "mapping", "target": 1, "reason": "converged"},
           {"t": 20.0, "kind": "motion", "from": "mapping", "to": "search", "target": 1, "reason": "done"}]
@@ -207,6 +208,13 @@ def test_a_mapping_pass_the_uav_did_not_fly_falls_back_to_the_frames_that_see_th
     rep = json.loads((run / "reconstructions" / "1" / "reconstruction.json").read_text())
     assert rep["selection"] == "visibility" and rep["frames_used"] == 12
     assert rep["frames"]["mapping_pass_used"] == 0 and rep["mapping_windows"] == [[10.0, 20.0]]
+    # A pass holding 7 of the 12 frames that see the target gives way to them too; one holding all 12 stays.
+    for end, selection, used in ((float(100 + 6 / RATE), "visibility", 12), (1e9, "mapping_pass", 12)):
+        ev[0]["t"], ev[1]["t"] = 99.0, end
+        (run / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in ev))
+        (o,) = reconstruct_run(run, Config(), n_jobs=1, progress=False, force=True)
+        rep = json.loads((run / "reconstructions" / "1" / "reconstruction.json").read_text())
+        assert (rep["selection"], rep["frames_used"]) == (selection, used)
 
 
 @pytest.mark.parametrize("kind", ["no_depth_match", "unknown_encoding", "few_frames", "no_depth_topic"])

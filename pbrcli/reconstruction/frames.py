@@ -5,7 +5,8 @@
 - Without such a decision (the flight did not follow the plan), a frame is
   used when its camera sees the target's b-cylinder: the cylinder's centre
   (mid height on the axis) projects inside the image at a depth within the
-  integration range.
+  integration range. These frames also replace the pass's when they are
+  clearly more (``pbrcli.reconstruction.target.load_frames``).
 - Colour and depth frames pair by stamp: each depth frame takes the nearest
   colour frame within ``max_dt`` s, one-to-one (the closest pairs first), so
   a frame with no partner is dropped and counted.

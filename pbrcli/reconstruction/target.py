@@ -38,6 +38,8 @@ Progress = Callable[[str, int, int], None]
 
 #: Messages whose receive time is this close (s) to a mapping span are decoded; their header stamp decides.
 WINDOW_SLACK_S = 1.0
+#: the frames seeing the target anywhere in the log replace the mapping pass's when more than this times as many
+PASS_SHORTFALL = 1.25
 
 FILES = ("dense.ply", "compact.ply", "compact.laz", "cloud.rrd")
 
@@ -128,20 +130,33 @@ def job_mount(job: TargetJob, camera: CameraModel) -> MountTrack:
 def load_frames(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bool) -> Frames:
     """Read, decode, pair and pose the target's frames (see the module text).
 
-    The mapping pass first; when it leaves fewer than
-    ``reconstruction.min_frames`` usable frames, the UAV did not fly the
-    pass the decisions describe (a scripted survey, an operator's own
-    path: the camera looked elsewhere in that window), and the frames that
-    see the b-cylinder anywhere in the log are taken instead, as for a log
-    without decisions. ``counts["mapping_pass_used"]`` then says how many
-    the pass had.
+    The mapping pass, unless the frames that see the b-cylinder anywhere in
+    the log (as for a log without decisions) are more than
+    ``PASS_SHORTFALL`` times as many usable frames: then the UAV did not
+    fly the pass where the decisions put it (a scripted survey, an
+    operator's own path: the camera looked elsewhere for part of that
+    window), and those frames are taken instead, with
+    ``counts["mapping_pass_used"]`` saying how many the pass had.
     """
-    frames = _load_frames(job, cfg, camera, need_depth)
-    if job.windows and len(frames.colors) < cfg.reconstruction.min_frames:
+    try:
+        frames: Frames | None = _load_frames(job, cfg, camera, need_depth)
+        short: NotReconstructed | None = None
+    except NotReconstructed as exc:
+        frames, short = None, exc
+    if not job.windows:
+        assert frames is not None
+        return frames
+    n_pass = 0 if frames is None else len(frames.colors)
+    try:
         seen = _load_frames(replace(job, windows=[]), cfg, camera, need_depth)
-        if len(seen.colors) > len(frames.colors):
-            seen.counts["mapping_pass_used"] = len(frames.colors)
-            return seen
+    except NotReconstructed:
+        if frames is None and short is not None:
+            raise short from None
+        assert frames is not None
+        return frames
+    if frames is None or len(seen.colors) > PASS_SHORTFALL * n_pass:
+        seen.counts["mapping_pass_used"] = n_pass
+        return seen
     return frames
 
 
