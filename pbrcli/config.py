@@ -137,6 +137,9 @@ class MotionConfig:
     base_circle: bool = _p(True, "fly a low 'base' circle first, with the gimbal pitched up, to see the rock's "
                            "underside near its contact (a departure from the paper: docs/planning.md); false "
                            "gives the authors' circles exactly")
+    max_mapping_radius: float = _p(3.0, "a converged target whose b-cylinder is wider than this is not mapped: "
+                                   "its points spread over more than one rock (a departure from the paper)",
+                                   0.1, 1000.0, "m")
     base_circle_height: float = _p(1.0, "height of the base circle above the b-cylinder's bottom", 0.0, 100.0, "m")
     base_depression_deg: float = _p(15.0, "gimbal depression below the horizon on the base circle", -90.0, 90.0, "deg")
     base_clearance: float = _p(0.8, "the base circle stays at least this high above the ground, where the ground "

@@ -210,3 +210,16 @@ def test_phase_report_counts_circles_flown() -> None:
     # Hovering beside the rock flies no circle at all.
     hover = phase_report(plan, t, np.tile(pos[:1], (len(t), 1)), 100.0 + plan.duration)
     assert hover.circles_flown == 0 and hover.swept_deg == 0.0
+
+
+def test_a_converged_target_with_too_wide_a_b_cylinder_is_not_mapped() -> None:
+    wide = BCylinder((20.0, 0.0), 0.0, 2.0, 4.9)
+    sup = MotionSupervisor(MotionConfig(), end_detection="reported")
+    sup.step(0.0, {1: "converging"}, UAV, CENTRES)
+    d = sup.step(1.0, {1: "converged"}, UAV, CENTRES, {1: wide})
+    assert trans(d) == [(E, S, 1)] and "max_mapping_radius" in d[0].reason and d[0].plan is None
+    assert sup.too_wide == {1: 4.9} and 1 not in sup.mapped
+    # from search, too: a converged target in the queue is passed over, the next one mapped
+    sup = MotionSupervisor(MotionConfig(), end_detection="reported")
+    d = sup.step(0.0, {1: "converged", 2: "converged"}, UAV, CENTRES, {1: wide, 2: CYL})
+    assert trans(d) == [(S, M, 2)] and sup.too_wide == {1: 4.9}

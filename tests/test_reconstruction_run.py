@@ -217,6 +217,16 @@ def test_a_mapping_pass_the_uav_did_not_fly_falls_back_to_the_frames_that_see_th
         assert (rep["selection"], rep["frames_used"]) == (selection, used)
 
 
+def test_a_b_cylinder_wider_than_a_rock_is_not_reconstructed(tmp_path: Path) -> None:
+    run = make_run(tmp_path, second_target=False, n_per_circle=3)
+    targets = json.loads((run / "targets.json").read_text())
+    targets["targets"][0]["b_cylinder"]["radius"] = 4.87
+    (run / "targets.json").write_text(json.dumps(targets))
+    (o,) = reconstruct_run(run, Config(), n_jobs=1, progress=False)
+    assert o.status == "failed" and "max_mapping_radius" in o.reason and "4.87" in o.reason
+    assert not (run / "reconstructions" / "1" / "dense.ply").exists()
+
+
 @pytest.mark.parametrize("kind", ["no_depth_match", "unknown_encoding", "few_frames", "no_depth_topic"])
 def test_bad_input_is_reported_not_raised(tmp_path: Path, kind: str) -> None:
     kw: dict[str, object] = {"second_target": False, "n_per_circle": 3}

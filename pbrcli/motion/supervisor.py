@@ -166,6 +166,7 @@ class MotionSupervisor:
         self.mapped: dict[int, FloatArray] = {}
         self.dropped: set[int] = set()
         self.duplicates: dict[int, int] = {}
+        self.too_wide: dict[int, float] = {}  # converged targets not mapped: b-cylinder radius (m)
         self.plan: Plan | None = None
         self._phase: _Phase | None = None
         self._uav: FloatArray | None = None
@@ -273,6 +274,9 @@ class MotionSupervisor:
                 self.duplicates[tid] = dup
                 return [self._go(t, MotionState.SEARCH, tid, f"target converged within "
                                  f"{self.duplicate_radius:g} m of mapped target {dup}: not mapped again")]
+            wide = self._too_wide(tid)
+            if wide is not None:
+                return [self._go(t, MotionState.SEARCH, tid, wide)]
             return [self._start_mapping(t, tid, "target converged")]
         if st in ("deregistered", "mapped"):
             return [self._go(t, MotionState.SEARCH, tid, f"target {st}")]
@@ -336,6 +340,21 @@ class MotionSupervisor:
             reason += " (no b-cylinder: no mapping plan)"
         return self._go(t, MotionState.MAPPING, tid, reason, plan)
 
+    def _too_wide(self, tid: int) -> str | None:
+        """Why a converged target is not mapped for the width of its b-cylinder (None: it is mapped).
+
+        A b-cylinder wider than ``max_mapping_radius`` holds no single rock:
+        the target's points spread over a rock and what lies around it
+        (blender_field seed 1: a radius of 4.87 m beside a 0.9 m rock, whose
+        circles would fly 6.4 m out and whose crop held 9 M points).
+        """
+        cyl = self._cylinders.get(tid)
+        if cyl is None or cyl.radius <= self.cfg.max_mapping_radius:
+            return None
+        self.too_wide[tid] = cyl.radius
+        return (f"target converged, but its b-cylinder radius {cyl.radius:.2f} m is more than "
+                f"motion.max_mapping_radius = {self.cfg.max_mapping_radius:g} m: not mapped")
+
     def _is_duplicate(self, tid: int) -> int | None:
         c = self._centres.get(tid)
         if c is None:
@@ -351,6 +370,8 @@ class MotionSupervisor:
             dup = self._is_duplicate(tid)
             if dup is not None:
                 self.duplicates[tid] = dup
+                continue
+            if self._too_wide(tid) is not None:
                 continue
             return [self._start_mapping(t, tid, "target converged")]
         while self.converging_queue:

@@ -332,6 +332,12 @@ def reconstruct_target(job: TargetJob, progress: Progress | None = None) -> dict
         "timings_s": {},
     }
     remove_temporaries(job.out_dir)  # a killed earlier run's half files: this one rewrites them all
+    if cylinder.radius > cfg.motion.max_mapping_radius:
+        # As the motion supervisor does not map it: such a crop holds a rock's surroundings
+        # (blender_field seed 1: 9 M dense points for a 4.87 m radius).
+        return _failed(job, report, f"b-cylinder radius {cylinder.radius:.2f} m is more than "
+                                    f"motion.max_mapping_radius = {cfg.motion.max_mapping_radius:g} m: "
+                                    "not a single rock")
     t0 = time.perf_counter()
     prog("read", 0, 1)
     try:
