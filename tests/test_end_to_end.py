@@ -149,16 +149,15 @@ def test_reconstruction_accuracy_and_completeness(chain: Chain) -> None:
 
 
 def test_report_analyses_every_pbr_with_its_base_seen(chain: Chain) -> None:
-    """The base circle makes the base visible, so the report analyses each rock (no "no base").
+    """The base circle makes the base visible, so the report analyses each rock, alpha within 3 deg.
 
-    Issue 7's "alpha within 3 degrees of the truth for every PBR" is not held
-    reliably: ``pbrmap reconstruct`` is not bit-reproducible, and alpha is
-    very sensitive to the contact it yields. Measured on this log (true
-    14.0 deg): 14.1 and 16.9 deg in runs of this test, 16.8 in `make demo`,
-    11.9 and 16.9 on two reconstructions of one RUN, 6.0 in one fresh-clone
-    run (docs/end-to-end.md, docs/reliability.md). What holds on every run,
-    and is asserted: the rock is analysed (base seen, contact found), its
-    volume is within 15 % of the truth and alpha within 10 degrees.
+    Issue 7's aim, held since the reconstruction is bit-reproducible
+    (docs/reliability.md) and the simulator's rocks meet their seat along an
+    edge (docs/simulator.md, the undercut): before it the true contact was
+    defined by sub-millimetre gaps and the same log gave 11.9 to 18.9 deg
+    for a truth of 14.0. Measured on this log after it: 14.2 deg for a truth
+    of 13.63 (`make demo`'s chain); blender_field's scripted survey: all 7
+    PBRs within 2.1 deg (docs/fragility.md).
     """
     rows = {r["id"]: r for r in chain.fragility["pbrs"]}
     for pbr in chain.truth["pbrs"]:
@@ -168,7 +167,7 @@ def test_report_analyses_every_pbr_with_its_base_seen(chain: Chain) -> None:
         assert row["status"] == "analysed" and row["alpha_deg"] is not None, row
         assert row["volume_m3"] is not None and row["toppling_acceleration_g"] is not None
         assert abs(row["volume_m3"] - pbr["volume"]) < 0.15 * pbr["volume"], (row["volume_m3"], pbr["volume"])
-        assert abs(row["alpha_deg"] - pbr["alpha_deg"]) < 10.0, (row["alpha_deg"], pbr["alpha_deg"])
+        assert abs(row["alpha_deg"] - pbr["alpha_deg"]) < 3.0, (row["alpha_deg"], pbr["alpha_deg"])
 
 
 def test_report_files_exist_and_name_every_pbr(chain: Chain) -> None:
