@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -34,6 +35,20 @@ def test_a_frame_with_a_few_valid_pixels_between_open3d_samples_integrates_nothi
     assert tsdf.frames == len(frames) and len(tsdf.extract()) > 10000
 
 
+def _simulated_pbr(index: int) -> tuple[Any, dict[str, Any], np.ndarray, np.ndarray]:
+    """PBR ``index`` of test_analysis_sim's world: the model, its truth, a clean cloud of it, its axis."""
+    from test_analysis_sim import SCENARIO, pbr_cloud
+
+    from pbrcli.sim.scenario import parse_scenario
+    from pbrcli.sim.truth import pbr_truth
+    from pbrcli.sim.world import build_world
+
+    w = build_world(parse_scenario(SCENARIO, Path("fragility_test.toml")))
+    pbr = w.pbrs[index]
+    truth = pbr_truth(pbr, w)
+    return pbr, truth, pbr_cloud(pbr, w, np.random.default_rng(index)), np.array(truth["b_cylinder"]["centre"][:2])
+
+
 def test_a_contact_seen_on_one_flank_only_gives_no_alpha() -> None:
     """granite_dells with contact_fraction 0.7: the report gave alpha 0.0 deg (truth 36.5 deg).
 
@@ -42,18 +57,9 @@ def test_a_contact_seen_on_one_flank_only_gives_no_alpha() -> None:
     rock that would topple). A standing rock's plumb point is inside its
     contact: the analysis now says the contact was seen only in part.
     """
-    from test_analysis_sim import SCENARIO, pbr_cloud
-
     from pbrcli.analysis.fragility import FragilityAnalyzer
-    from pbrcli.sim.scenario import parse_scenario
-    from pbrcli.sim.truth import pbr_truth
-    from pbrcli.sim.world import build_world
 
-    w = build_world(parse_scenario(SCENARIO, Path("fragility_test.toml")))
-    pbr = w.pbrs[0]
-    truth = pbr_truth(pbr, w)
-    cloud = pbr_cloud(pbr, w, np.random.default_rng(0))
-    axis = np.array(truth["b_cylinder"]["centre"][:2])
+    pbr, truth, cloud, axis = _simulated_pbr(0)
     analyser = FragilityAnalyzer(surface="convex_hull")
     full = analyser.step(cloud, np.random.default_rng(0), axis)
     assert full.ok and full.plumb_inside  # the whole contact seen: alpha as the truth's
@@ -73,23 +79,14 @@ def test_a_contact_seen_on_too_small_an_arc_gives_no_alpha() -> None:
     seat on 12 to 27 of 48 bearings, 146 to 172 deg unseen round the plumb point, and the hull
     chord across the gap gave alphas of 0.7 to 3.6 deg for truths of 10 to 11: made up. A contact
     seen on less than 270 deg of its plumb point is now reported as seen in part."""
-    from test_analysis_sim import SCENARIO, pbr_cloud
-
     from pbrcli.analysis.fragility import FragilityAnalyzer, unseen_arc_deg
-    from pbrcli.sim.scenario import parse_scenario
-    from pbrcli.sim.truth import pbr_truth
-    from pbrcli.sim.world import build_world
 
     ring = np.column_stack([np.cos(np.radians(np.arange(0, 360, 7.5))), np.sin(np.radians(np.arange(0, 360, 7.5)))])
     assert unseen_arc_deg(ring, np.zeros(2)) == pytest.approx(7.5)
     assert unseen_arc_deg(ring[ring[:, 1] >= -1e-9], np.zeros(2)) == pytest.approx(180.0)
     assert unseen_arc_deg(np.zeros((0, 2)), np.zeros(2)) == 360.0
 
-    w = build_world(parse_scenario(SCENARIO, Path("fragility_test.toml")))
-    pbr = w.pbrs[1]
-    truth = pbr_truth(pbr, w)
-    cloud = pbr_cloud(pbr, w, np.random.default_rng(1))
-    axis = np.array(truth["b_cylinder"]["centre"][:2])
+    pbr, truth, cloud, axis = _simulated_pbr(1)
     analyser = FragilityAnalyzer(surface="convex_hull")
     assert analyser.step(cloud, np.random.default_rng(0), axis).ok
     # Hide the rock's lowest 10 cm on a 150 deg sector (bearings 105 to 255 deg from the contact's middle).
