@@ -219,6 +219,7 @@ def test_a_converged_target_with_too_wide_a_b_cylinder_is_not_mapped() -> None:
     d = sup.step(1.0, {1: "converged"}, UAV, CENTRES, {1: wide})
     assert trans(d) == [(E, S, 1)] and "max_mapping_radius" in d[0].reason and d[0].plan is None
     assert sup.too_wide == {1: 4.9} and 1 not in sup.mapped
+    assert d[0].drop_target and 1 in sup.dropped  # dropped: the rock inside can be found again
     # from search, too: a converged target in the queue is passed over, the next one mapped
     sup = MotionSupervisor(MotionConfig(), end_detection="reported")
     d = sup.step(0.0, {1: "converged", 2: "converged"}, UAV, CENTRES, {1: wide, 2: CYL})

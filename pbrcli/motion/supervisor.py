@@ -276,7 +276,9 @@ class MotionSupervisor:
                                  f"{self.duplicate_radius:g} m of mapped target {dup}: not mapped again")]
             wide = self._too_wide(tid)
             if wide is not None:
-                return [self._go(t, MotionState.SEARCH, tid, wide)]
+                # Dropped, not kept: the rock inside is found again as a target of its own.
+                self.dropped.add(tid)
+                return [self._go(t, MotionState.SEARCH, tid, f"{wide}: dropped as unverified", drop=True)]
             return [self._start_mapping(t, tid, "target converged")]
         if st in ("deregistered", "mapped"):
             return [self._go(t, MotionState.SEARCH, tid, f"target {st}")]
