@@ -148,6 +148,17 @@ def reconstruct_sfm(colors: list[NDArray[np.uint8]], T_w_c: FloatArray, camera: 
     import pycolmap
 
     pycolmap.logging.minloglevel = 2  # COLMAP's INFO lines would drown the command's summary
+    # reconstruction.reproducible: COLMAP's RANSAC draws from its own generator and its
+    # threads race, so one seed and one thread each (two runs on the sample differed, 2883 vs 2686 points).
+    threads = 1 if cfg.reconstruction.reproducible else -1
+    if cfg.reconstruction.reproducible:
+        pycolmap.set_random_seed(int(cfg.seed))
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = threads
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = threads
+    pipeline = pycolmap.IncrementalPipelineOptions()
+    pipeline.num_threads = threads
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="pbrmap-sfm-") as tmp:
         work = Path(tmp)
@@ -160,11 +171,12 @@ def reconstruct_sfm(colors: list[NDArray[np.uint8]], T_w_c: FloatArray, camera: 
         progress("features", 0, 3)
         pycolmap.extract_features(db_path, work / "images", image_names=names,
                                   camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
-                                  device=pycolmap.Device.cpu)
+                                  extraction_options=extraction, device=pycolmap.Device.cpu)
         progress("match", 1, 3)
         pairing = pycolmap.SequentialPairingOptions()
         pairing.overlap = overlap
-        pycolmap.match_sequential(db_path, pairing_options=pairing, device=pycolmap.Device.cpu)
+        pycolmap.match_sequential(db_path, matching_options=matching, pairing_options=pairing,
+                                  device=pycolmap.Device.cpu)
         t1 = time.perf_counter()
         db = pycolmap.Database.open(db_path)
         try:
@@ -177,7 +189,7 @@ def reconstruct_sfm(colors: list[NDArray[np.uint8]], T_w_c: FloatArray, camera: 
             raise SfmFailed("pycolmap found no verified matches between the frames")
         progress("triangulate", 2, 3)
         (work / "tri").mkdir()
-        model = pycolmap.triangulate_points(model, db_path, work / "images", work / "tri")
+        model = pycolmap.triangulate_points(model, db_path, work / "images", work / "tri", options=pipeline)
         route = "known_poses"
         known_err = float(model.compute_mean_reprojection_error()) if model.num_points3D() else float("inf")
         report["sfm"]["known_poses_points"] = int(model.num_points3D())
@@ -198,7 +210,7 @@ def reconstruct_sfm(colors: list[NDArray[np.uint8]], T_w_c: FloatArray, camera: 
         else:
             route = "incremental"
             (work / "inc").mkdir()
-            inc = pycolmap.IncrementalPipelineOptions()
+            inc = pipeline
             # Known intrinsics: refining them from one pass bends the model (measured: 11 deg).
             inc.ba_refine_focal_length = inc.ba_refine_principal_point = inc.ba_refine_extra_params = False
             inc.min_model_size = 3
