@@ -90,3 +90,12 @@ def test_umeyama_recovers_a_similarity() -> None:
     assert s == pytest.approx(2.5)
     np.testing.assert_allclose(R2, R, atol=1e-9)
     np.testing.assert_allclose(t, [1.0, -2.0, 3.0], atol=1e-9)
+
+
+def test_two_sfm_reconstructions_are_identical(views: tuple) -> None:
+    # Unseeded and multi-threaded, COLMAP's RANSAC gave 2883 and 2686 points on the sample RUN.
+    _, cam, truth, colors = views
+    a, b = (reconstruct_sfm(colors, truth, cam, Config(), _noop, {"timings_s": {}}) for _ in range(2))
+    assert len(a.points) > 100
+    np.testing.assert_array_equal(a.points, b.points)
+    np.testing.assert_array_equal(a.colors, b.colors)
