@@ -177,13 +177,14 @@ class FragilityAnalyzer:
         z0 = _contact_plane_z(seg, com[:2])
         if com[2] <= z0:
             return None
+        contact_xy = _contact_xy(seg, pts)
         try:
-            tip = min_tipping_angle(_contact_xy(seg, pts), com, z0)
+            tip = min_tipping_angle(contact_xy, com, z0)
         except ValueError:
             return None
         # A plumb point outside the contact found, or a contact seen on too small an arc, is a
         # contact seen in part (as for the main result): its alpha would be made up, not an error bar.
-        seen = tip.plumb_inside and unseen_arc_deg(_contact_xy(seg, pts), com[:2]) <= self.max_unseen_deg
+        seen = tip.plumb_inside and unseen_arc_deg(contact_xy, com[:2]) <= self.max_unseen_deg
         return tip.alpha if seen else None
 
     def step(self, points: FloatArray, rng: np.random.Generator,
