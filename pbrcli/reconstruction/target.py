@@ -288,23 +288,14 @@ def write_rrd(path: Path, target_id: int, dense: Cloud, compact: Cloud, cylinder
     The recording id is the replay's, so that ``rerun RUN/recording.rrd
     RUN/reconstructions/*/cloud.rrd`` shows the clouds in the replay's scene.
     """
-    import uuid
-
     import rerun as rr
 
-    from pbrcli.io.atomic import atomic_path
+    from pbrcli.viz.rrd_file import RrdFile
 
-    with atomic_path(path) as tmp:
-        rid = str(uuid.uuid5(uuid.NAMESPACE_URL, f"pbrmap:{recording_id}"))
-        rec = rr.RecordingStream("pbrmap", recording_id=rid, send_properties=False)
-        rec.set_log_time_enabled(False)
-        rec.set_log_tick_enabled(False)
-        rec.save(tmp)
+    with RrdFile(path, recording_id) as out:
         base = f"world/targets/{int(target_id)}/reconstruction"
-        rec.log(f"{base}/dense", rr.Points3D(dense.points, colors=dense.colors, radii=0.005), static=True)
-        rec.log(f"{base}/compact", rr.Points3D(compact.points, colors=compact.colors, radii=0.02), static=True)
-        rec.flush()
-        rec.disconnect()
+        out.rec.log(f"{base}/dense", rr.Points3D(dense.points, colors=dense.colors, radii=0.005), static=True)
+        out.rec.log(f"{base}/compact", rr.Points3D(compact.points, colors=compact.colors, radii=0.02), static=True)
 
 
 def _failed(job: TargetJob, report: dict[str, Any], reason: str) -> dict[str, Any]:

@@ -21,8 +21,6 @@ when the recorder closes, like every pbrmap output.
 
 from __future__ import annotations
 
-import contextlib
-import uuid
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -33,8 +31,8 @@ from numpy.typing import NDArray
 from pbrcli.data import Image
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.se3 import matrix_to_quat
-from pbrcli.io.atomic import atomic_path
 from pbrcli.pipeline.frames import Frame
+from pbrcli.viz.rrd_file import RrdFile
 
 FloatArray = NDArray[np.float64]
 
@@ -85,14 +83,8 @@ class RerunRecorder:
 
         self._rr = rr
         self._unix = start > UNIX_TIME_FLOOR
-        self._atomic = atomic_path(path)
-        self._tmp = self._atomic.__enter__()
-        rid = str(uuid.uuid5(uuid.NAMESPACE_URL, f"pbrmap:{recording_id}"))
-        self.rec = rr.RecordingStream("pbrmap", recording_id=rid, send_properties=False)
-        # the built-in wall-clock timelines would make the file differ on every run
-        self.rec.set_log_time_enabled(False)
-        self.rec.set_log_tick_enabled(False)
-        self.rec.save(self._tmp)
+        self._file = RrdFile(path, recording_id)
+        self.rec = self._file.rec
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         self._b_cylinder_of = b_cylinder_of
         self._camera_logged: CameraModel | None = None
@@ -229,16 +221,11 @@ class RerunRecorder:
         if len(self._trajectory) >= 2:
             self.rec.log("world/trajectory", rr.LineStrips3D([np.stack(self._trajectory)], colors=(255, 255, 255),
                                                              radii=0.05), static=True)
-        self.rec.flush()
-        self.rec.disconnect()
-        self._atomic.__exit__(None, None, None)
+        self._file.close()
 
     def abort(self) -> None:
         """Drop the recording (the replay failed)."""
         if self._closed:
             return
         self._closed = True
-        with contextlib.suppress(Exception):
-            self.rec.disconnect()
-        with contextlib.suppress(Exception):
-            self._atomic.__exit__(RuntimeError, RuntimeError("aborted"), None)
+        self._file.abort()
