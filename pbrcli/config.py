@@ -144,6 +144,16 @@ class MotionConfig:
     base_depression_deg: float = _p(15.0, "gimbal depression below the horizon on the base circle", -90.0, 90.0, "deg")
     base_clearance: float = _p(0.8, "the base circle stays at least this high above the ground, where the ground "
                                "height is known", 0.0, 100.0, "m")
+    ground_floor_radius: float = _p(25.0, "rangefinder readings this close to a rock's axis give the coarse "
+                                    "ground that floors its b-cylinder's bottom before mapping", 1.0, 1000.0, "m")
+    ground_floor_margin: float = _p(1.5, "the b-cylinder's bottom is kept no lower than this below that coarse "
+                                    "ground (its error, measured in the simulator: up to 1.4 m)", 0.0, 100.0, "m")
+    ground_band: float = _p(0.75, "rangefinder readings this close to the circles' radius measure the ground "
+                            "under the base circle", 0.01, 100.0, "m")
+    ground_min_readings: int = _p(30, "the ground under the base circle needs at least this many rangefinder "
+                                  "readings", 1, 1_000_000)
+    ground_min_coverage_deg: float = _p(270.0, "and on at least this much of the circle (10 deg bins)", 10.0,
+                                        360.0, "deg")
     survey_run_in: float = _p(
         0.0, "each lawn-mower line starts this many footprint depths before the region, so that rocks near "
         "a line's start get a whole pass of the forward-looking camera (0: lines start at the region)", 0.0, 10.0)

@@ -36,6 +36,27 @@ class GpsFix:
 
 
 @dataclass(frozen=True)
+class RangeReading:
+    """A rangefinder reading (``sensor_msgs/Range``): distance (m) along the sensor's axis at stamp ``t``.
+
+    ``range`` follows REP 117: ``+inf`` no return within ``max_range``,
+    ``-inf`` closer than ``min_range``; a reading outside ``[min_range,
+    max_range]`` measures nothing.
+    """
+
+    t: float
+    range: float
+    min_range: float
+    max_range: float
+    frame_id: str = ""
+
+    @property
+    def valid(self) -> bool:
+        """Whether the reading is a distance (finite and within the sensor's limits)."""
+        return bool(np.isfinite(self.range) and self.min_range <= self.range <= self.max_range)
+
+
+@dataclass(frozen=True)
 class Transform:
     """A static or dynamic transform ``T_parent_child``."""
 
@@ -96,4 +117,5 @@ class TopicRoles:
     gps: str | None = None
     tf_static: str | None = None
     tf: str | None = None
+    rangefinder: str | None = None
     reasons: dict[str, str] = field(default_factory=dict)

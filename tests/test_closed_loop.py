@@ -210,7 +210,9 @@ def test_replay_of_the_closed_loop_log_gives_the_same_decisions_at_the_same_time
     root = closed["root"]
     decided = _lines(root / "gd.decisions.jsonl", ("motion",))
     replayed = _lines(root / "RUN" / "events.jsonl", ("motion",))
-    assert [d["to"] for d in decided] == ["estimation", "mapping", "search"]
+    # the authors' circles, then the base circle over the ground the rangefinder measured under them
+    assert [d["to"] for d in decided] == ["estimation", "mapping", "mapping", "search"]
+    assert "base circle over the ground z = " in decided[2]["reason"]
     assert replayed == decided  # kinds, targets, reasons and log times to the stamp
     run = json.loads((root / "RUN" / "run.json").read_text())
     assert run["motion"]["mapped"] == closed["truth"]["closed_loop"]["mapped_targets"]
@@ -306,5 +308,5 @@ def test_a_ros2_mcap_closed_loop_log_replays_to_the_same_decisions(tmp_path: Pat
     main(["simulate", "granite_dells", "-o", str(log), "--format", "ros2-mcap", "--closed-loop", "-q"])
     main(["replay", str(log), "-o", str(tmp_path / "RUN"), "--no-recording", "-q"])
     decided = _lines(tmp_path / "gd.decisions.jsonl", ("motion",))
-    assert [d["to"] for d in decided] == ["estimation", "mapping", "search"]
+    assert [d["to"] for d in decided] == ["estimation", "mapping", "mapping", "search"]
     assert _lines(tmp_path / "RUN" / "events.jsonl", ("motion",)) == decided

@@ -45,7 +45,7 @@ def test_inspect_json_counts_and_roles_every_format(tmp_path: Path, fmt: str) ->
     assert {t["name"]: t["count"] for t in rep["topics"]} == flight_counts(3)
     assert rep["message_count"] == sum(flight_counts(3).values())
     assert rep["roles"] == {"pose": POSE, "camera_info": COLOR_INFO, "color": COLOR, "depth": DEPTH,
-                            "detections": DETS, "gps": GPS, "tf_static": TF_STATIC, "tf": None}
+                            "detections": DETS, "gps": GPS, "tf_static": TF_STATIC, "tf": None, "rangefinder": None}
     assert rep["probes"]["color"].startswith("64x48")
     assert rep["probes"]["camera_info"].startswith("64x48, fx=50.0")
     assert rep["probes"]["detections"] == "first message: 1 boxes"

@@ -249,6 +249,22 @@ def test_gps_conversion_and_bad_fix() -> None:
         conv.to_gps(fix)
 
 
+def test_range_conversion_keeps_rep117_infinities_and_refuses_nan() -> None:
+    w = ROS2
+    msg = w.new("sensor_msgs/msg/Range", header=w.header(3.5, "lidar"), radiation_type=1, field_of_view=0.05,
+                min_range=0.1, max_range=40.0, range=7.25)
+    r = conv.to_range(msg)
+    assert (r.t, r.range, r.min_range, r.max_range, r.frame_id, r.valid) == (3.5, 7.25, 0.1, 40.0, "lidar", True)
+    msg.range = float("inf")  # no return within max_range: a reading, but of no distance
+    assert not conv.to_range(msg).valid
+    msg.range = float("nan")
+    with pytest.raises(BadMessage, match="NaN"):
+        conv.to_range(msg)
+    msg.range, msg.max_range = 1.0, 0.05
+    with pytest.raises(BadMessage, match="limits"):
+        conv.to_range(msg)
+
+
 BOXES = np.array([[10.0, 12.0, 30.0, 40.0], [1.0, 2.0, 5.0, 9.0]])
 
 

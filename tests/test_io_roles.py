@@ -119,3 +119,17 @@ def test_capabilities_sentences() -> None:
     assert caps[0] == "replay can run with a detector"
     assert "no detection topic: replay needs --detector MODEL.onnx" in caps
     assert "no depth: reconstruct will use --method sfm" in caps
+
+
+def test_the_rangefinder_is_a_downward_range_topic() -> None:
+    t = topics(("/mavros/distance_sensor/rangefinder_pub", "sensor_msgs/msg/Range", 100),
+               ("/sonar/front", "sensor_msgs/msg/Range", 500),
+               ("/obstacle/up_range", "sensor_msgs/Range", 500),
+               ("/misc/range", "sensor_msgs/msg/Range", 900))
+    roles = find_roles(t)
+    assert roles.rangefinder == "/mavros/distance_sensor/rangefinder_pub"
+    assert "downward rangefinder" in roles.reasons["rangefinder"]
+    # a range sensor of no stated direction is taken when nothing better is there; sideways or upward never
+    assert find_roles({k: v for k, v in t.items() if k != "/mavros/distance_sensor/rangefinder_pub"}
+                      ).rangefinder == "/misc/range"
+    assert find_roles({k: t[k] for k in ("/sonar/front", "/obstacle/up_range")}).rangefinder is None

@@ -41,7 +41,61 @@ def test_single_target_search_estimation_mapping_search() -> None:
     assert trans(d) == [(M, S, 1)] and sup.state is S and 1 in sup.mapped
     ev = d[0].to_event()
     assert ev == {"t": 5.0, "kind": "motion", "from": "mapping", "to": "search", "target": 1,
-                  "reason": "mapping ended"}
+                  "reason": "mapping ended; no base circle: no rangefinder readings"}
+
+
+def _ring(z: np.ndarray | float, radius: float = CYL.radius + MotionConfig().r_m, n: int = 72) -> np.ndarray:
+    az = np.linspace(0.0, 2 * math.pi, n, endpoint=False)
+    return np.column_stack([CYL.centre[0] + radius * np.cos(az), CYL.centre[1] + radius * np.sin(az),
+                            np.broadcast_to(z, az.shape)])
+
+
+def _mapping(sup: MotionSupervisor) -> None:
+    sup.step(2.0, {1: "converging"}, UAV, CENTRES)
+    d = sup.step(3.0, {1: "converged"}, UAV, CENTRES, {1: CYL})
+    assert trans(d) == [(E, M, 1)] and d[0].plan is not None and d[0].plan.kind == "mapping"
+
+
+def test_the_base_circle_follows_the_mapping_circles_over_the_measured_ground() -> None:
+    cfg = MotionConfig()
+    sup = MotionSupervisor(cfg, end_detection="reported")
+    _mapping(sup)
+    # ground rising from -0.5 m on one side to +0.3 m on the other; the rock's top (inside r_e) is no ground
+    ring = _ring(0.0)
+    ring[:, 2] = -0.1 + 0.4 * (ring[:, 0] - CYL.centre[0]) / (CYL.radius + cfg.r_m)
+    for p in [*ring, [20.0, 0.0, 2.0], [20.3, 0.2, 2.0]]:
+        sup.observe_ground(p)
+    d = sup.step(4.0, {1: "converged"}, np.array([22.5, 0.0, 6.0]), CENTRES)
+    assert d == []
+    d = sup.mapping_done(5.0)
+    assert trans(d) == [(M, M, 1)] and sup.state is M and 1 not in sup.mapped
+    base = d[0].plan
+    assert base is not None and base.kind == "base" and base.n_circles == 1
+    ground = sup.base_grounds[1]
+    assert not isinstance(ground, str) and ground.readings == 72 and ground.coverage_deg == 360.0
+    # the highest bin median (the uphill side), not the mean and not the rock's top
+    assert 0.25 < ground.z <= 0.3
+    circle = base.keypoints[1:]
+    assert np.allclose(circle[:, 2], max(CYL.z_min + cfg.base_circle_height, ground.z + cfg.base_clearance))
+    assert np.allclose(np.hypot(circle[:, 0] - 20.0, circle[:, 1]), CYL.radius + cfg.r_m)
+    assert base.gimbal is not None and np.allclose(base.gimbal[1:], math.radians(cfg.base_depression_deg))
+    assert "base circle over the ground z = 0.3" in d[0].reason
+    d = sup.mapping_done(6.0)
+    assert trans(d) == [(M, S, 1)] and 1 in sup.mapped
+
+
+@pytest.mark.parametrize(("points", "why"), [
+    (_ring(0.0, n=20), "20 rangefinder readings within 0.75 m of the circle (at least 30 needed)"),
+    (_ring(0.0)[:36], "rangefinder readings on 180 deg of the circle (at least 270 needed)"),
+    (_ring(0.0, radius=8.0), "0 rangefinder readings within 0.75 m"),
+])
+def test_no_base_circle_without_enough_ground_under_it(points: np.ndarray, why: str) -> None:
+    sup = MotionSupervisor(MotionConfig(), end_detection="reported")
+    _mapping(sup)
+    for p in points:
+        sup.observe_ground(p)
+    d = sup.mapping_done(5.0)
+    assert trans(d) == [(M, S, 1)] and why in d[0].reason and sup.base_grounds[1] == d[0].reason.split(": ", 1)[1]
 
 
 def test_deregistered_during_estimation_resumes_search() -> None:

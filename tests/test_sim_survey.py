@@ -14,7 +14,8 @@ from pbrcli.config import Config
 from pbrcli.geometry.se3 import make_transform
 from pbrcli.io import messages as conv
 from pbrcli.io.logs import open_log
-from pbrcli.io.roles import ROLES, find_roles
+from pbrcli.io.roles import ROLES as ALL_ROLES
+from pbrcli.io.roles import find_roles
 from pbrcli.io.tf import read_mount
 from pbrcli.sim.detector import score_detections, visible_boxes
 from pbrcli.sim.render import RgbdRenderer
@@ -47,6 +48,10 @@ pedestal_height = 0.5
 position = [-3.0, 2.0]
 size = 1.2
 """
+
+# every role but the rangefinder: the scripted flights log none (their plans get the true terrain;
+# the closed loop logs one, tests/test_closed_loop.py)
+ROLES = tuple(r for r in ALL_ROLES if r != "rangefinder")
 
 
 @pytest.fixture(scope="module")

@@ -17,13 +17,13 @@ from typing import Any
 
 import numpy as np
 
-from pbrcli.data import Detections, GpsFix, PoseStamped, Transform
+from pbrcli.data import Detections, GpsFix, PoseStamped, RangeReading, Transform
 from pbrcli.errors import BadMessage
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.io.messages_images import frame_of, stamp_of, to_image
 
 __all__ = ["camera_extrinsic", "stamp_of", "to_camera_model", "to_detections", "to_gps", "to_image",
-           "to_pose", "to_transforms", "type_name"]
+           "to_pose", "to_range", "to_transforms", "type_name"]
 
 FloatArray = np.ndarray
 
@@ -185,6 +185,25 @@ def to_gps(msg: Any) -> GpsFix:
     if not (np.isfinite(lat) and np.isfinite(lon)) or abs(lat) > 90 or abs(lon) > 180:
         raise BadMessage("GPS fix: latitude/longitude not finite or out of range")
     return GpsFix(t, lat, lon, alt if np.isfinite(alt) else float("nan"), status)
+
+
+def to_range(msg: Any) -> RangeReading:
+    """A rangefinder reading from ``sensor_msgs/Range`` (metres; REP 117's infinities kept).
+
+    Raises BadMessage for a NaN range (REP 117: an invalid measurement) or
+    limits that are not finite with ``0 <= min_range <= max_range``.
+    """
+    try:
+        r, lo, hi = float(msg.range), float(msg.min_range), float(msg.max_range)
+        t = stamp_of(msg.header)
+        frame = frame_of(msg.header)
+    except AttributeError as exc:
+        raise BadMessage(f"not a range reading ({exc})") from None
+    if np.isnan(r):
+        raise BadMessage("range: NaN (an invalid measurement)")
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 <= lo <= hi):
+        raise BadMessage(f"range: limits min_range={lo:g}, max_range={hi:g} are not 0 <= min <= max")
+    return RangeReading(t, r, lo, hi, frame)
 
 
 def to_detections(msg: Any, msgtype: str) -> Detections:

@@ -25,6 +25,10 @@ Rules (higher rank wins; ties go to the topic with more messages, then name):
 - tf: the dynamic transforms, a TFMessage topic named ``/tf`` (any
   namespace), else another TFMessage topic not named ``tf_static``; a
   gimbal's changing camera mount comes from it (docs/logs.md).
+- rangefinder: ``sensor_msgs/Range``; a MAVROS ``distance_sensor`` topic or
+  a name with "down", "rangefinder", "lidar" or "altimeter" first; a
+  sideways or upward sensor named so ("up", "front", "left", ...) is not
+  taken. It gives the ground under the UAV (docs/planning.md, base circle).
 
 A topic whose type has no definition cannot be decoded and is never chosen.
 """
@@ -32,6 +36,7 @@ A topic whose type has no definition cannot be decoded and is never chosen.
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import fields
 
@@ -49,6 +54,7 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "depth": IMAGE_TYPES, "detections": DETECTION_TYPES, "gps": ("sensor_msgs/NavSatFix",),
     "tf_static": ("tf2_msgs/TFMessage", "tf/tfMessage"),
     "tf": ("tf2_msgs/TFMessage", "tf/tfMessage"),
+    "rangefinder": ("sensor_msgs/Range",),
 }
 
 
@@ -116,6 +122,19 @@ def _tf_dynamic_rank(t: TopicInfo) -> tuple[int, str]:
     if name == "/tf" or name.endswith("/tf"):
         return 100, "the dynamic transforms"
     return 10, "a transform stream"
+
+
+_NOT_DOWN = frozenset(("up", "upward", "top", "front", "forward", "rear", "back", "left", "right", "side"))
+
+
+def _rangefinder_rank(t: TopicInfo) -> tuple[int, str]:
+    words = set(re.split(r"[/_\-.]+", t.name.lower()))
+    if words & _NOT_DOWN and "down" not in words:
+        return -1, "a range sensor that does not look down"
+    n = t.name.lower()
+    if "distance_sensor" in n or any(w in n for w in ("down", "rangefinder", "lidar", "altimeter")):
+        return 100, "a downward rangefinder"
+    return 50, "a range sensor"
 
 
 def _plain_rank(what: str) -> Callable[[TopicInfo], tuple[int, str]]:
@@ -187,7 +206,7 @@ def find_roles(topics: Mapping[str, TopicInfo], overrides: Mapping[str, str] | N
     ranks: dict[str, Callable[[TopicInfo], tuple[int, str]]] = {
         "pose": _pose_rank, "color": _color_rank, "depth": _depth_rank,
         "detections": _plain_rank("a detection type pbrmap reads"), "gps": _gps_rank, "tf_static": _tf_rank,
-        "tf": _tf_dynamic_rank,
+        "tf": _tf_dynamic_rank, "rangefinder": _rangefinder_rank,
     }
     for role in ROLES:
         if role in overrides:

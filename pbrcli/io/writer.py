@@ -28,7 +28,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from pbrcli.data import Detections, GpsFix, Image, PoseStamped, Transform
+from pbrcli.data import Detections, GpsFix, Image, PoseStamped, RangeReading, Transform
 from pbrcli.errors import OutputError
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.io.atomic import atomic_path
@@ -296,6 +296,13 @@ class LogWriter:
         msg = self.new("sensor_msgs/msg/NavSatFix", header=self.header(fix.t, "gps"), status=status,
                        latitude=fix.latitude, longitude=fix.longitude, altitude=fix.altitude)
         self.write(topic, "sensor_msgs/msg/NavSatFix", fix.t, msg)
+
+    def write_range(self, topic: str, reading: RangeReading, log_time: float | None = None) -> None:
+        """``sensor_msgs/Range`` stamped ``reading.t`` (radiation type INFRARED, as laser rangefinders report)."""
+        msg = self.new("sensor_msgs/msg/Range", header=self.header(reading.t, reading.frame_id), radiation_type=1,
+                       field_of_view=0.05, min_range=reading.min_range, max_range=reading.max_range,
+                       range=reading.range)
+        self.write(topic, "sensor_msgs/msg/Range", reading.t if log_time is None else log_time, msg)
 
     def write_tf_static(self, topic: str, transforms: list[Transform], t: float | None = None) -> None:
         """``tf2_msgs/TFMessage`` holding every transform (ROS 1: a latched connection)."""

@@ -10,7 +10,18 @@ b-cylinder estimation (a circle around one converging target) and mapping
   estimation circle (``estimation_turns`` turns) ends without convergence:
   the target is then dropped as unverified (the decision says
   ``drop_target``; the pipeline drops it from the points tracker);
-- mapping -> search when mapping ends.
+- mapping -> mapping (the base circle) when the authors' circles end and
+  the rangefinder measured the ground under them; mapping -> search when
+  mapping (with its base circle, if any) ends.
+
+Ground. With a downward rangefinder in the log (:meth:`observe_ground`,
+points from :func:`~pbrcli.motion.ground.ground_point`) the supervisor
+raises a b-cylinder's bottom to no lower than ``ground_floor_margin`` below
+the coarse ground at the rock before planning its circles (the points
+tracker can put it metres underground), and after the circles flies the
+base circle ``base_clearance`` above the highest ground measured under them
+(:meth:`_mapping_circles_done`). Without one it flies the authors' circles
+only, as before.
 
 Several targets: the supervisor keeps every target by id and two FIFO
 queues, converged targets (waiting for mapping) and converging ones (waiting
@@ -47,6 +58,7 @@ the decisions its replay will get.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -57,9 +69,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from pbrcli.config import MotionConfig
+from pbrcli.motion.ground import GroundUnderCircle, ground_at_axis, ground_under_circle
 from pbrcli.planning.bcylinder import BCylinder
 from pbrcli.planning.errors import PlanError
-from pbrcli.planning.plans import Plan, plan_estimation, plan_mapping
+from pbrcli.planning.plans import Plan, plan_base_circle, plan_estimation, plan_mapping
 
 FloatArray = NDArray[np.float64]
 
@@ -173,6 +186,9 @@ class MotionSupervisor:
         self._uav_yaw: float | None = None
         self._centres: dict[int, FloatArray] = {}
         self._cylinders: dict[int, BCylinder] = {}
+        self._ground: list[FloatArray] = []  # rangefinder ground points (3,) m
+        self._ground_array: FloatArray = np.zeros((0, 3))
+        self.base_grounds: dict[int, GroundUnderCircle | str] = {}  # mapped target -> its base circle's ground
 
     # ---- inputs -------------------------------------------------------------------------------
     def _update_targets(self, states: Mapping[int, str]) -> None:
@@ -225,6 +241,16 @@ class MotionSupervisor:
             out += self._next_target(t)
         return out
 
+    def observe_ground(self, point: ArrayLike) -> None:
+        """A rangefinder ground point (3,) m (:func:`~pbrcli.motion.ground.ground_point`)."""
+        self._ground.append(np.asarray(point, dtype=float).reshape(3))
+
+    def _ground_points(self) -> FloatArray:
+        if self._ground:
+            self._ground_array = np.vstack([self._ground_array, np.stack(self._ground)])
+            self._ground.clear()
+        return self._ground_array
+
     def estimation_done(self, t: float) -> list[MotionDecision]:
         """The flight reports that the estimation circle ended (at log time ``t``)."""
         if self.state is not MotionState.ESTIMATION or self.current_target is None:
@@ -236,8 +262,8 @@ class MotionSupervisor:
         """The flight reports that mapping ended (at log time ``t``)."""
         if self.state is not MotionState.MAPPING or self.current_target is None:
             return []
-        out = [self._end_mapping(t, "mapping ended")]
-        return out + self._next_target(t)
+        out = [self._mapping_circles_done(t, "mapping ended")]
+        return out if self.state is MotionState.MAPPING else out + self._next_target(t)
 
     # ---- transitions --------------------------------------------------------------------------
     def _go(self, t: float, to: MotionState, target: int | None, reason: str, plan: Plan | None = None,
@@ -316,12 +342,40 @@ class MotionSupervisor:
         assert ph is not None
         if ph.plan is not None:
             if ph.flown_fraction >= self.cfg.replay_follow_end and ph.at_end():
-                return [self._end_mapping(t, f"{ph.flown_fraction:.0%} of the mapping path flown, end reached")]
+                return [self._mapping_circles_done(t, f"{ph.flown_fraction:.0%} of the {ph.plan.kind} path flown, "
+                                                      "end reached")]
             if t - ph.t0 >= self.cfg.replay_time_budget * ph.plan.duration:
-                return [self._end_mapping(t, "mapping time budget passed")]
+                return [self._mapping_circles_done(t, f"{ph.plan.kind} time budget passed")]
         elif abs(ph.sweep) >= 2 * math.pi - SWEEP_TOL:
             return [self._end_mapping(t, "one full circle around the target (no mapping plan)")]
         return []
+
+    def _mapping_circles_done(self, t: float, reason: str) -> MotionDecision:
+        """The authors' circles ended: fly the base circle where the ground under it was measured, else end.
+
+        The base circle comes last here (with a ground known beforehand
+        :func:`~pbrcli.planning.plans.plan_mapping` flies it first): the
+        rangefinder readings taken on the circles, which have its radius,
+        give the ground under it (:func:`~pbrcli.motion.ground.ground_under_circle`).
+        """
+        tid = self.current_target
+        assert tid is not None
+        plan = self.plan
+        cyl = self._cylinders.get(tid)
+        if not self.cfg.base_circle or plan is None or plan.kind != "mapping" or cyl is None or self._uav is None:
+            return self._end_mapping(t, reason)
+        ground = ground_under_circle(self._ground_points(), cyl.axis_xy, cyl.radius + self.cfg.r_m,
+                                     self.cfg.ground_band, self.cfg.ground_min_readings,
+                                     self.cfg.ground_min_coverage_deg)
+        self.base_grounds[tid] = ground
+        if isinstance(ground, str):
+            return self._end_mapping(t, f"{reason}; no base circle: {ground}")
+        try:
+            base = plan_base_circle(cyl, self._uav, self.cfg, ground.z, target_id=tid, uav_yaw=self._uav_yaw,
+                                    t_start=t)
+        except PlanError as exc:
+            return self._end_mapping(t, f"{reason}; no base circle: {exc.message}")
+        return self._go(t, MotionState.MAPPING, tid, f"{reason}; base circle over the {ground.describe()}", base)
 
     def _end_mapping(self, t: float, reason: str) -> MotionDecision:
         tid = self.current_target
@@ -329,10 +383,29 @@ class MotionSupervisor:
         self.mapped[tid] = self._centres.get(tid, np.full(3, np.nan))
         return self._go(t, MotionState.SEARCH, tid, reason)
 
+    def _floored(self, tid: int, cyl: BCylinder) -> tuple[BCylinder, str]:
+        """The b-cylinder with its bottom raised to the coarse ground less the margin, and what was done.
+
+        Raised only where the rangefinder gave a ground round the rock
+        (:func:`~pbrcli.motion.ground.ground_at_axis`) and the bottom lies
+        lower than ``ground_floor_margin`` below it.
+        """
+        ground = ground_at_axis(self._ground_points(), cyl.axis_xy, cyl.radius + 0.5, self.cfg.ground_floor_radius,
+                                self.cfg.ground_min_readings)
+        if ground is None:
+            return cyl, ""
+        floor = ground.z - self.cfg.ground_floor_margin
+        if cyl.z_min >= floor or floor >= cyl.z_max:
+            return cyl, ""
+        raised = dataclasses.replace(cyl, z_min=floor)
+        return raised, f" (b-cylinder bottom raised from {cyl.z_min:.2f} to {floor:.2f} m: {ground.describe()})"
+
     def _start_mapping(self, t: float, tid: int, reason: str) -> MotionDecision:
         plan = None
         cyl = self._cylinders.get(tid)
         if cyl is not None and self._uav is not None:
+            cyl, why = self._floored(tid, cyl)
+            reason += why
             try:
                 plan = plan_mapping(cyl, self._uav, self.cfg, self.hfov, self.vfov, target_id=tid, t_start=t,
                                     uav_yaw=self._uav_yaw)

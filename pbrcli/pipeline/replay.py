@@ -31,8 +31,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pbrcli.config import Config
-from pbrcli.data import Detections, Image, PoseStamped
+from pbrcli.data import Detections, Image, PoseStamped, RangeReading
 from pbrcli.geometry.camera import CameraModel
+from pbrcli.motion.ground import ground_point
 from pbrcli.pipeline.frames import Frame, FrameAssembler, GroundEstimate
 from pbrcli.pipeline.motion_link import MotionLink, build_supervisor
 from pbrcli.pipeline.ticks import TickClock
@@ -107,6 +108,8 @@ class ReplayCounts:
     boxes_tracked: int = 0
     bad_messages: Counter[str] = field(default_factory=Counter)  # "topic: reason"
     images_bad_size: int = 0
+    rangefinder_readings: int = 0
+    ground_points: int = 0  # readings that measured a distance, with a pose to place them
     warnings: list[str] = field(default_factory=list)
 
 
@@ -184,6 +187,7 @@ class Replay:
             searching = (lambda: motion.searching) if motion is not None else (lambda: True)
         self._searching = searching
         self.uav_position: FloatArray | None = None
+        self.uav_orientation: FloatArray | None = None
         self.uav_yaw: float | None = None
         self._on_target_events = on_target_events
         self._pose_sink = pose_sink
@@ -205,6 +209,7 @@ class Replay:
             self.bad_message("pose", "pose not finite or not increasing in time", log_time, advance=False)
         else:
             self.uav_position = np.asarray(pose.position, dtype=float)
+            self.uav_orientation = np.asarray(pose.orientation, dtype=float)
             x, y, z, w = (float(v) for v in pose.orientation)
             # heading of the body x axis: yaw of the ZYX Euler angles
             self.uav_yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
@@ -237,6 +242,19 @@ class Replay:
         for r in self.recorders:
             r.image(image)
         return True
+
+    def rangefinder(self, reading: RangeReading, log_time: float) -> None:
+        """A downward rangefinder reading: placed with the latest pose, it is a ground point for the supervisor."""
+        self._advance(log_time, False)
+        self.counts.rangefinder_readings += 1
+        if self.uav_position is None or self.uav_orientation is None:
+            return
+        point = ground_point(self.uav_position, self.uav_orientation, reading)
+        if point is None:
+            return
+        self.counts.ground_points += 1
+        if self.motion is not None:
+            self.motion.supervisor.observe_ground(point)
 
     def other(self, log_time: float) -> None:
         """Any other message: only advances the clock."""

@@ -125,7 +125,7 @@ def _detection_rate(reader: Any, topic: str) -> float:
 
 def _roles_dict(roles: TopicRoles) -> dict[str, str | None]:
     return {k: getattr(roles, k) for k in ("pose", "camera_info", "color", "depth", "detections", "gps", "tf_static",
-                                                "tf")}
+                                                "tf", "rangefinder")}
 
 
 def _camera_dict(cam: CameraModel) -> dict[str, Any]:
@@ -273,11 +273,14 @@ def _stream(reader: Any, roles: TopicRoles, replay: Replay, images: bool,
             progress: Callable[[float, float], None] | None,
             to_pose: Callable[..., Any], to_detections: Callable[..., Any], to_image: Callable[..., Any],
             detector: Any = None) -> None:
-    """The one pass over the log: poses, detections (or colour images for the detector, or to record)."""
+    """The one pass over the log: poses, detections (or colour images for the detector, or to record), ranges."""
+    from pbrcli.io.messages import to_range
+
     pose_t = roles.pose
     det_t = None if detector is not None else roles.detections
     img_t = roles.color if (images or detector is not None) else None
-    topics = [t for t in (pose_t, det_t, img_t) if t is not None]
+    range_t = roles.rangefinder
+    topics = [t for t in (pose_t, det_t, img_t, range_t) if t is not None]
     last_progress = -np.inf
     for msg in reader.messages(topics):
         lt = msg.log_time
@@ -288,6 +291,8 @@ def _stream(reader: Any, roles: TopicRoles, replay: Replay, images: bool,
                 replay.pose(to_pose(decoded, msg.msgtype), lt)
             elif topic == det_t:
                 replay.detections(to_detections(decoded, msg.msgtype), lt)
+            elif topic == range_t:
+                replay.rangefinder(to_range(decoded), lt)
             elif topic == img_t:
                 image = to_image(decoded, msg.msgtype)
                 if replay.image(image, lt) and detector is not None:
@@ -295,7 +300,8 @@ def _stream(reader: Any, roles: TopicRoles, replay: Replay, images: bool,
             else:
                 replay.other(lt)
         except BadMessage as exc:
-            role = "pose" if topic == pose_t else "detections" if topic == det_t else "color"
+            role = ("pose" if topic == pose_t else "detections" if topic == det_t
+                    else "rangefinder" if topic == range_t else "color")
             replay.bad_message(role, exc.message, lt)
         if progress is not None and lt - last_progress >= 1.0:
             progress(lt - reader.start, reader.duration)

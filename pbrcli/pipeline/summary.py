@@ -34,6 +34,8 @@ def summary_dict(counts: ReplayCounts, targets: Sequence[Mapping[str, Any]], dur
         "images": counts.images,
         "images_bad_size": counts.images_bad_size,
         "timer_ticks": counts.ticks,
+        "rangefinder_readings": counts.rangefinder_readings,
+        "ground_points": counts.ground_points,
         "warnings": list(counts.warnings),
         "targets": len(targets),
         "targets_by_state": {s: by_state.get(s, 0) for s in STATE_ORDER},
@@ -65,6 +67,8 @@ def summary_text(summary: Mapping[str, Any], targets: Sequence[Mapping[str, Any]
         f"dropped: {_reasons(s['boxes_dropped'])}",
         f"bad messages: {_reasons(s['bad_messages'])}",
     ]
+    if s.get("rangefinder_readings"):
+        lines.append(f"rangefinder: {s['rangefinder_readings']} readings, {s['ground_points']} of the ground")
     if s.get("images"):
         lines.append(f"images: {s['images']} decoded, {s['images_bad_size']} of the wrong size")
     lines += [f"warning: {w}" for w in s.get("warnings", [])]

@@ -31,7 +31,7 @@ from pbrcli.planning.lawnmower import (
     lawnmower,
     lawnmower_yaw,
 )
-from pbrcli.planning.mapping import circles_with_base
+from pbrcli.planning.mapping import base_circle_z, circles_with_base
 from pbrcli.planning.minsnap import Trajectory, concatenate, min_snap_trajectory
 from pbrcli.planning.survey_path import lawnmower_trajectory, with_run_in
 
@@ -42,7 +42,7 @@ VIEW_INTERVAL = 1.0  # s between the planned views of the coverage check (<= 1 m
 
 @dataclass(frozen=True)
 class Plan:
-    """A path to fly: ``kind`` ("survey", "estimation" or "mapping"), its (N, 4) key points and trajectory.
+    """A path to fly: ``kind`` ("survey", "estimation", "mapping" or "base"), its (N, 4) key points and trajectory.
 
     ``target_id`` and ``centre`` (3,) m name the target of an estimation or
     mapping plan, ``b_cylinder`` the cylinder mapped, ``coverage`` the
@@ -207,6 +207,38 @@ def plan_mapping(cyl: BCylinder, uav_position: ArrayLike, cfg: MotionConfig, hfo
     cov = coverage(cyl, np.column_stack([pos, yaw]), dep if dep is not None else math.radians(cfg.mapping_depression_deg),
                    math.radians(cfg.beta_deg), hfov, max_range=cfg.coverage_max_range)
     return dataclasses.replace(plan, coverage=cov)
+
+
+def plan_base_circle(cyl: BCylinder, uav_position: ArrayLike, cfg: MotionConfig, ground_z: float,
+                     target_id: int | None = None, uav_yaw: float | None = None, t_start: float = 0.0,
+                     start_depression: float | None = None) -> Plan:
+    """The base circle flown after the authors' circles, once the ground under them has been measured.
+
+    From the UAV (at the end of the mapping circles, on their radius
+    ``r_e + r_m``) straight down to :func:`~pbrcli.planning.mapping.base_circle_z`
+    (at least ``cfg.base_clearance`` above ``ground_z``, m, the highest
+    ground under the circle), then one whole circle at that radius, starting
+    on the UAV's azimuth, with the gimbal at ``base_depression_deg``
+    (``start_depression``, rad, default the mapping depression, at the UAV).
+    Kind ``"base"``. :class:`PlanError` when the circle would not be below the
+    UAV (nothing lower to see).
+    """
+    p = np.asarray(uav_position, dtype=float).reshape(3)
+    z_b = base_circle_z(cyl, cfg, ground_z)
+    if not z_b < p[2] - 1e-6:
+        raise PlanError(f"the base circle ({z_b:.2f} m) would not be below the UAV ({p[2]:.2f} m)")
+    d = p[:2] - cyl.axis_xy
+    az0 = math.atan2(d[1], d[0]) if np.hypot(*d) > 1e-9 else 0.0
+    r_c = cyl.radius + cfg.r_m
+    w = cfg.waypoints_per_circle
+    az = az0 + 2.0 * math.pi * np.arange(w + 1) / w  # the last point closes the circle
+    circle = np.column_stack([cyl.centre[0] + r_c * np.cos(az), cyl.centre[1] + r_c * np.sin(az),
+                              np.full(w + 1, z_b), az + math.pi])
+    kp = _join(_start(p, cyl.axis_xy, uav_yaw), circle)
+    first = math.radians(cfg.mapping_depression_deg) if start_depression is None else float(start_depression)
+    gimbal = np.concatenate([[first], np.full(w + 1, math.radians(cfg.base_depression_deg))])
+    return Plan("base", kp, approach_then(kp, cfg), target_id=target_id, centre=cyl.centre_3d, b_cylinder=cyl,
+                t_start=t_start, n_circles=1, gimbal=gimbal)
 
 
 def densify(path: FloatArray, max_segment: float) -> FloatArray:

@@ -21,9 +21,13 @@ camera renders from) is off by the estimator's smooth random walk:
 ``p_true = p_set - e_walk``, ``p_logged = p_set + e_jitter``.
 
 Detection messages are logged ``DETECTION_LATENCY`` after the image they were
-found on (their stamp is the image's), as a real detector's are: no
-detection shares a log time with a pose, so no reader's tie order can
-change what replay sees.
+found on (their stamp is the image's), as a real detector's are, and
+rangefinder readings ``RANGE_LATENCY`` after their stamp: no detection or
+reading shares a log time with a pose, so no reader's tie order can change
+what replay sees. The downward rangefinder (``[rangefinder]``, a
+``sensor_msgs/Range``) measures from the true UAV along its body's -z axis
+to the scene (terrain, rocks, pedestals, distractors), with Gaussian noise;
+no return is ``+inf`` (REP 117).
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pbrcli.config import Config
-from pbrcli.data import Detections, GpsFix, Image, PoseStamped, Transform
+from pbrcli.data import Detections, GpsFix, Image, PoseStamped, RangeReading, Transform
 from pbrcli.geometry.camera import CameraModel
 from pbrcli.geometry.geo import enu_to_geodetic
 from pbrcli.geometry.mount import gimbal_mount
@@ -48,6 +52,7 @@ from pbrcli.geometry.se3 import make_transform
 from pbrcli.io.atomic import atomic_open
 from pbrcli.io.tf import MountStream
 from pbrcli.io.writer import LogWriter
+from pbrcli.motion.ground import body_down
 from pbrcli.pipeline.replay import ListSink, Replay, build_replay
 from pbrcli.pipeline.source import BODY_FRAMES
 from pbrcli.planning.lawnmower import footprint_depth
@@ -78,6 +83,7 @@ from pbrcli.sim.world import build_world
 FloatArray = NDArray[np.float64]
 
 DETECTION_LATENCY = 0.01  # s from an image's stamp to its detection message's log time
+RANGE_LATENCY = 0.005  # s from a rangefinder reading's stamp to its log time (between a pose and a detection)
 MAX_FLIGHT_S = 3600.0  # s: the log of a flight still airborne then ends there (a runaway guard)
 
 
@@ -117,6 +123,8 @@ class _TapWriter(LogWriter):
         role = self._tapped.get(topic)
         if role == "detections":
             t = t + DETECTION_LATENCY
+        elif role == "rangefinder":
+            t = t + RANGE_LATENCY
         super().write(topic, msgtype, t, msg)
         if role is not None:
             self._feed(role, msgtype, int(round(t * 1e9)) / 1e9, roundtrip(self, msg, msgtype))
@@ -171,9 +179,22 @@ def _mount(cfg: Config, topics: Topics) -> Transform:
                      np.asarray(cfg.camera.extrinsic_quaternion, dtype=float))
 
 
+def rangefinder_reading(renderer: RgbdRenderer, p_true: FloatArray, q_true: FloatArray, t: float,
+                        spec: dict[str, Any], rng: np.random.Generator) -> RangeReading:
+    """What the downward rangefinder reads at the true pose: distance to the scene along the body's -z axis.
+
+    Gaussian noise of ``spec["noise"]`` m; beyond ``max_range`` (or nothing
+    hit) ``+inf``, nearer than ``min_range`` ``-inf`` (REP 117).
+    """
+    r = renderer.distance(p_true, body_down(q_true)) + float(rng.normal(0.0, spec["noise"]))
+    lo, hi = float(spec["min_range"]), float(spec["max_range"])
+    r = math.inf if not r <= hi else -math.inf if r < lo else r
+    return RangeReading(t, r, lo, hi, "rangefinder")
+
+
 def _feeder(replay_box: list[Replay], mount: MountStream | None = None) -> Callable[[str, str, float, Any], None]:
     from pbrcli.errors import BadMessage
-    from pbrcli.io.messages import to_detections, to_pose, to_transforms
+    from pbrcli.io.messages import to_detections, to_pose, to_range, to_transforms
 
     def feed(role: str, msgtype: str, log_time: float, decoded: Any) -> None:
         replay = replay_box[0]
@@ -183,6 +204,8 @@ def _feeder(replay_box: list[Replay], mount: MountStream | None = None) -> Calla
                     mount.add(to_transforms(decoded), log_time)
             elif role == "pose":
                 replay.pose(to_pose(decoded, msgtype), log_time)
+            elif role == "rangefinder":
+                replay.rangefinder(to_range(decoded), log_time)
             else:
                 replay.detections(to_detections(decoded, msgtype), log_time)
         except BadMessage as exc:
@@ -215,7 +238,7 @@ def run_closed_loop(sc: Scenario, cfg: Config, log_path: str | Path, truth_path:
     topics = ROS1_TOPICS if fmt == "ros1" else ROS2_TOPICS
     camera = sim_camera(sc, cfg)
     camera = CameraModel(K=camera.K, width=camera.width, height=camera.height, frame_id=topics.camera_frame)
-    cam, det_cfg, pose_cfg, fl = (sc.sections[k] for k in ("camera", "detector", "pose", "flight"))
+    cam, det_cfg, pose_cfg, fl, rf = (sc.sections[k] for k in ("camera", "detector", "pose", "flight", "rangefinder"))
     R = float(pose_cfg["rate_hz"])
     area = sc.sections["area"]
     (x0, y0), (x1, y1) = area["min"], area["max"]
@@ -245,6 +268,8 @@ def run_closed_loop(sc: Scenario, cfg: Config, log_path: str | Path, truth_path:
     render_rng = np.random.default_rng([sc.seed, 22])
     stride = max(1, camera.width // 320)
     p_gps, p_det = _period(pose_cfg["gps_rate_hz"], R), _period(det_cfg["rate_hz"], R)
+    p_range = _period(rf["rate_hz"], R)
+    range_rng = np.random.default_rng([sc.seed, 23])
     if p_det == 0:
         raise ValueError("a closed loop needs detections: the scenario's detector rate is 0")
     p_map, p_search = _period(cam["rate_hz"], R), _period(cam["search_rate_hz"], R)
@@ -255,10 +280,11 @@ def run_closed_loop(sc: Scenario, cfg: Config, log_path: str | Path, truth_path:
     box: list[Replay] = []
     scored: list[tuple[FloatArray, FloatArray]] = []
     scored_t: list[float] = []
-    counts = {"poses": 0, "gps": 0, "frames": 0, "detections": 0}
+    counts = {"poses": 0, "gps": 0, "frames": 0, "detections": 0, "ranges": 0}
     true_poses: list[FloatArray] = []
     expected = survey.duration + 60.0
-    tapped = {topics.pose: "pose", topics.detections: "detections", topics.tf: "tf"}
+    tapped = {topics.pose: "pose", topics.detections: "detections", topics.tf: "tf",
+              topics.rangefinder: "rangefinder"}
     mount_stream = MountStream([gimbal_static], camera.frame_id, BODY_FRAMES)
     with _TapWriter(log_path, fmt, tapped, _feeder(box, mount_stream)) as writer:
         det_times = T0 + np.arange(0, 200 * p_det + 1, p_det)[:201] / R
@@ -279,6 +305,9 @@ def run_closed_loop(sc: Scenario, cfg: Config, log_path: str | Path, truth_path:
             q_est = yaw_quaternions(np.array([sp[3] + yaw_err[i]]))[0]
             writer.write_pose(topics.pose, PoseStamped(t, sp[:3] + jitter[i], q_est, "map"))
             counts["poses"] += 1
+            if p_range and i % p_range == 0:  # right after its pose: its log time comes next
+                writer.write_range(topics.rangefinder, rangefinder_reading(renderer, p_true, q_true, t, rf, range_rng))
+                counts["ranges"] += 1
             true_poses.append(np.array([t, *p_true, *q_true]))
             # the gimbal follows the mapping plan's schedule; /tf at every tick (the future is not known here)
             dep = flight.depression(t, d0)

@@ -162,6 +162,12 @@ class RgbdRenderer:
         w = len(range(0, self.camera.width, stride))
         return out, h, w
 
+    def distance(self, origin: FloatArray, direction: FloatArray) -> float:
+        """Distance (m) from ``origin`` (3,) along the unit ``direction`` (3,) to the scene; inf if nothing."""
+        ray = np.concatenate([np.asarray(origin, dtype=np.float32).reshape(3),
+                              np.asarray(direction, dtype=np.float32).reshape(3)])[None, :]
+        return float(self._scene.cast_rays(_tensor(ray))["t_hit"].numpy()[0])
+
     def object_hits(self, T_w_c: FloatArray, stride: int = 1) -> tuple[NDArray[np.int64], NDArray[np.int64],
                                                                          NDArray[np.int32]]:
         """Pixels (u, v: column and row indices on the ``stride`` grid) that see a PBR or distractor, and its label.

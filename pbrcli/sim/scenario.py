@@ -52,6 +52,10 @@ SCHEMA: dict[str, dict[str, _Spec]] = {
         "rate_hz": (30.0, 1.0, 1000.0), "error": (0.3, 0.0, 100.0), "correlation_s": (30.0, 0.1, 1e5),
         "jitter": (0.02, 0.0, 10.0), "gps_rate_hz": (5.0, 0.1, 100.0),
     },
+    "rangefinder": {
+        "rate_hz": (20.0, 0.0, 1000.0), "noise": (0.02, 0.0, 10.0), "min_range": (0.1, 0.0, 100.0),
+        "max_range": (40.0, 0.1, 10000.0),
+    },
     "flight": {
         "home": (None, None, None), "altitude": (None, 1.0, 500.0), "speed": (None, 0.1, 20.0),
         "line_spacing": (None, 0.5, 1000.0), "search": (True, None, None),

@@ -67,6 +67,7 @@ class Topics:
     detection_family: str
     tf: str = "/tf"
     gimbal_frame: str = "camera_gimbal_link"
+    rangefinder: str = "/mavros/distance_sensor/rangefinder_pub"
 
 
 ROS1_TOPICS = Topics("/mavros/local_position/pose", "/mavros/global_position/global", "/r200/rgb/image_raw",
