@@ -76,14 +76,20 @@ def mapping_circles(cyl: BCylinder, cfg: MotionConfig, vfov: float | None = None
         raise PlanError(f"the scanning band beta = {cfg.beta_deg} deg is wider than the camera's vertical "
                         f"field of view ({math.degrees(vfov):.1f} deg)")
     heights = mapping_heights(cyl, cfg.r_m, math.radians(cfg.mapping_depression_deg), beta)
-    r_c = cyl.radius + cfg.r_m
     w = cfg.waypoints_per_circle
-    circles = []
-    for k, z in enumerate(heights):
-        az = start_azimuth + 2.0 * math.pi * (k + np.arange(w) / w)
-        circles.append(np.column_stack([cyl.centre[0] + r_c * np.cos(az), cyl.centre[1] + r_c * np.sin(az),
-                                        np.full(w, z), az + math.pi]))
-    return circles
+    return [circle_waypoints(cyl, cfg.r_m, z, start_azimuth + 2.0 * math.pi * (k + np.arange(w) / w))
+            for k, z in enumerate(heights)]
+
+
+def circle_waypoints(cyl: BCylinder, r_m: float, z: float, azimuths: FloatArray) -> FloatArray:
+    """(W, 4) way points x, y, z (m), yaw (rad) at ``azimuths`` (rad) on the circle of radius ``r_e + r_m`` at ``z``.
+
+    Yaw looks at the axis: ``azimuth + pi``.
+    """
+    r_c = cyl.radius + r_m
+    az = np.asarray(azimuths, dtype=float)
+    return np.column_stack([cyl.centre[0] + r_c * np.cos(az), cyl.centre[1] + r_c * np.sin(az),
+                            np.full(len(az), float(z)), az + math.pi])
 
 
 def base_circle_z(cyl: BCylinder, cfg: MotionConfig, ground_z: float | None = None) -> float:

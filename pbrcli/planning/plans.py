@@ -31,7 +31,7 @@ from pbrcli.planning.lawnmower import (
     lawnmower,
     lawnmower_yaw,
 )
-from pbrcli.planning.mapping import base_circle_z, circles_with_base
+from pbrcli.planning.mapping import base_circle_z, circle_waypoints, circles_with_base
 from pbrcli.planning.minsnap import Trajectory, concatenate, min_snap_trajectory
 from pbrcli.planning.survey_path import lawnmower_trajectory, with_run_in
 
@@ -176,7 +176,7 @@ def plan_mapping(cyl: BCylinder, uav_position: ArrayLike, cfg: MotionConfig, hfo
     """
     p = np.asarray(uav_position, dtype=float).reshape(3)
     d = p[:2] - cyl.axis_xy
-    az0 = math.atan2(d[1], d[0]) if np.hypot(*d) > 1e-9 else 0.0
+    az0 = _azimuth(p, cyl)
     circles, depressions = circles_with_base(cyl, cfg, vfov, az0, ground_z)
     last = circles[-1]
     r_c = cyl.radius + cfg.r_m
@@ -209,6 +209,12 @@ def plan_mapping(cyl: BCylinder, uav_position: ArrayLike, cfg: MotionConfig, hfo
     return dataclasses.replace(plan, coverage=cov)
 
 
+def _azimuth(p: FloatArray, cyl: BCylinder) -> float:
+    """The UAV's azimuth (rad) round the b-cylinder's axis (0 right above it)."""
+    d = p[:2] - cyl.axis_xy
+    return math.atan2(d[1], d[0]) if np.hypot(*d) > 1e-9 else 0.0
+
+
 def plan_base_circle(cyl: BCylinder, uav_position: ArrayLike, cfg: MotionConfig, ground_z: float,
                      target_id: int | None = None, uav_yaw: float | None = None, t_start: float = 0.0,
                      start_depression: float | None = None) -> Plan:
@@ -227,13 +233,9 @@ def plan_base_circle(cyl: BCylinder, uav_position: ArrayLike, cfg: MotionConfig,
     z_b = base_circle_z(cyl, cfg, ground_z)
     if not z_b < p[2] - 1e-6:
         raise PlanError(f"the base circle ({z_b:.2f} m) would not be below the UAV ({p[2]:.2f} m)")
-    d = p[:2] - cyl.axis_xy
-    az0 = math.atan2(d[1], d[0]) if np.hypot(*d) > 1e-9 else 0.0
-    r_c = cyl.radius + cfg.r_m
     w = cfg.waypoints_per_circle
-    az = az0 + 2.0 * math.pi * np.arange(w + 1) / w  # the last point closes the circle
-    circle = np.column_stack([cyl.centre[0] + r_c * np.cos(az), cyl.centre[1] + r_c * np.sin(az),
-                              np.full(w + 1, z_b), az + math.pi])
+    # the last point closes the circle
+    circle = circle_waypoints(cyl, cfg.r_m, z_b, _azimuth(p, cyl) + 2.0 * math.pi * np.arange(w + 1) / w)
     kp = _join(_start(p, cyl.axis_xy, uav_yaw), circle)
     first = math.radians(cfg.mapping_depression_deg) if start_depression is None else float(start_depression)
     gimbal = np.concatenate([[first], np.full(w + 1, math.radians(cfg.base_depression_deg))])
