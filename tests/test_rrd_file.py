@@ -83,3 +83,17 @@ def test_abort_leaves_nothing(tmp_path: Path) -> None:
         _log_a_lot(out, 20)
         raise RuntimeError("the replay failed")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_pipe_is_gone_once_rerun_holds_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A replay killed mid-way (SIGKILL runs no clean-up) must leave no pipe in the temporary folder."""
+    import tempfile
+
+    pipes = tmp_path / "tmp"
+    pipes.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(pipes))
+    path = tmp_path / "d.rrd"
+    with RrdFile(path, "test") as out:
+        assert list(pipes.iterdir()) == []
+        _log_a_lot(out, 20)
+    assert _read_back(path) == 20

@@ -79,7 +79,13 @@ class RrdFile:
         # the built-in wall-clock timelines would make the file differ on every run
         self.rec.set_log_time_enabled(False)
         self.rec.set_log_tick_enabled(False)
-        self.rec.save(pipe)
+        try:
+            self.rec.save(pipe)
+        finally:
+            # Rerun opens the file in save() itself (its FileSink reports a failed
+            # create from there), so the name can go at once: a killed replay leaves
+            # no pipe behind in the temporary folder
+            shutil.rmtree(self._pipe_dir, ignore_errors=True)
         self._streaming = True
 
     def _copy(self) -> None:
@@ -106,7 +112,6 @@ class RrdFile:
         finally:
             os.close(self._write_end)
             self._pump.join()
-            shutil.rmtree(self._pipe_dir, ignore_errors=True)
 
     def close(self) -> None:
         """Write everything logged and move the file to its final name (OutputError if a write failed)."""
