@@ -103,10 +103,11 @@ def test_simulated_pbr_alpha_volume_com(world: World, index: int) -> None:
     assert res.ok, res.reason
     assert res.on_pedestal
     assert res.contact_z == pytest.approx(truth["contact_z"], abs=0.01)
-    # Measured errors on these five (rocks undercut at 30 deg, 2026-12-13): -0.30, -0.37, -2.01,
-    # -1.24, -0.63 deg. On a clean cloud the seat is seen up to the contact and the seen-seat
+    # Measured errors on these five (rocks undercut at 30 deg): -0.17, +0.23, -2.01, -0.11, -0.15
+    # deg with the flank's inward lean capped below its window (before the cap -0.30, -0.37,
+    # -2.01, -1.24, -0.63). On a clean cloud the seat is seen up to the contact and the seen-seat
     # cut decides; on PBR 2 it cuts one bearing too far in: see docs/fragility.md.
-    assert res.alpha_deg == pytest.approx(truth["alpha_deg"], abs=1.5 if index != 2 else 3.5)
+    assert res.alpha_deg == pytest.approx(truth["alpha_deg"], abs=0.5 if index != 2 else 3.5)
     assert res.volume == pytest.approx(truth["volume"], rel=0.05)
     assert res.centre_of_mass is not None
     np.testing.assert_allclose(res.centre_of_mass, truth["centre_of_mass"], atol=0.02)
@@ -137,7 +138,8 @@ def fused_cloud(pbr: PbrModel, world: World, rng: np.random.Generator) -> np.nda
 
 def test_simulated_pbrs_under_a_fused_wedge(world: World) -> None:
     # Measured (contact only, true centre of mass; rocks undercut at 30 deg so that the contact is
-    # an edge, 2026-12-13): the flank carried down errs +0.68, -1.35, +0.60, -1.55, +0.86 deg,
+    # an edge): the flank carried down errs +0.68, -0.05, +0.88, -0.02, +0.86 deg with its inward
+    # lean capped below the window (before the cap +0.68, -1.35, +0.60, -1.55, +0.86),
     # the band rule +1.18, +0.07, +0.41, +0.55, -0.01. Before the undercut (undersides hovering
     # a millimetre above the seat for cm beyond the facet) they were up to +5.5 and +10.4 deg.
     from pbrcli.analysis.segmentation import Segmenter
@@ -154,5 +156,5 @@ def test_simulated_pbrs_under_a_fused_wedge(world: World) -> None:
             alpha = min_tipping_angle(s.contact_xy, com, float(s.seat.z_at(com[:2]))).alpha
             errors[name].append(float(np.degrees(alpha)) - truth["alpha_deg"])
     flank, band = np.array(errors["flank"]), np.array(errors["band"])
-    assert np.all(np.abs(flank) < 2.0) and np.all(np.abs(band) < 2.0)
-    assert np.abs(flank).mean() < 1.2 and np.abs(band).mean() < 1.2
+    assert np.all(np.abs(flank) < 1.0) and np.all(np.abs(band) < 2.0)
+    assert np.abs(flank).mean() < 0.7 and np.abs(band).mean() < 1.2

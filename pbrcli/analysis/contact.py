@@ -211,8 +211,10 @@ def flank_contact(flank_xy: FloatArray, flank_h: FloatArray, lo: float, hi: floa
     hull chord, not seen); a bearing needs ``min_slices`` such slices,
     reaching down to the window's lowest third (no long extrapolation from
     its top). ``a <= 0`` (the flank closes above the seat) gives no point;
-    a flank leaning out may widen by at most ``max_slope`` times ``lo``
-    below the window. Returns the contact points (K, 2) m, K <=
+    below the window a flank leaning out may widen by at most ``max_slope``
+    times ``lo``, and one leaning in may narrow by at most ``max_slope``
+    times the height of the bearing's lowest seen slice (``R0 >= R_j0 -
+    max_slope h_j0``). Returns the contact points (K, 2) m, K <=
     ``n_bearings``; ``spacing`` (m) is the cloud's point spacing.
     """
     xy = np.asarray(flank_xy, dtype=float)
@@ -257,5 +259,11 @@ def flank_contact(flank_xy: FloatArray, flank_h: FloatArray, lo: float, hi: floa
         if a <= 0.0:
             continue
         r_lo = float(np.sqrt(max(float(coef @ np.array([1.0, lo, lo * lo])), 0.0)))
-        out.append(c + min(np.sqrt(a), r_lo + max_slope * lo) * u[k])
+        # Below the window the flank may lean out, or in, by at most max_slope per metre of
+        # height: out from the fit at lo, in from the lowest slice seen (a noisy bearing's fit
+        # curving in fast put PBR 4's closed-loop contact at half its area, alpha 3 deg low).
+        j0 = int(np.flatnonzero(ok)[0])
+        r0 = min(np.sqrt(a), r_lo + max_slope * lo)
+        r0 = max(r0, float(radius[j0, k]) - max_slope * float(heights[j0]))
+        out.append(c + r0 * u[k])
     return np.asarray(out, dtype=float).reshape(-1, 2)
