@@ -217,6 +217,39 @@ def test_a_mapping_pass_the_uav_did_not_fly_falls_back_to_the_frames_that_see_th
         assert (rep["selection"], rep["frames_used"]) == (selection, used)
 
 
+def test_the_fallback_reads_the_log_once_and_decodes_each_image_once(tmp_path: Path,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    # A pass holding 7 of the 12 frames that see the target gives way to the 12 (as above): the
+    # 7 shared frames were decoded twice and the log read twice before.
+    import pbrcli.io.logs
+    import pbrcli.io.messages
+    from pbrcli.pipeline.run_folder import load_run
+    from pbrcli.reconstruction.run import build_jobs
+    from pbrcli.reconstruction.target import camera_from_dict, load_frames
+
+    run = make_run(tmp_path, second_target=False, n_per_circle=6)
+    ev = [{"t": 99.0, "kind": "motion", "from": "estimation", "to": "mapping", "target": 1, "reason": "converged"},
+          {"t": float(100 + 6 / RATE), "kind": "motion", "from": "mapping", "to": "search", "target": 1,
+           "reason": "done"}]
+    (run / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in ev))
+    calls = {"open_log": 0, "to_image": 0}
+
+    def counted(name: str, f: object) -> object:
+        def wrapper(*a: object, **k: object) -> object:
+            calls[name] += 1
+            return f(*a, **k)  # type: ignore[operator]
+        return wrapper
+
+    monkeypatch.setattr(pbrcli.io.logs, "open_log", counted("open_log", pbrcli.io.logs.open_log))
+    monkeypatch.setattr(pbrcli.io.messages, "to_image", counted("to_image", pbrcli.io.messages.to_image))
+    cfg = Config()
+    (job,) = build_jobs(load_run(run), cfg, "rgbd")
+    frames = load_frames(job, cfg, camera_from_dict(job.camera), need_depth=True)
+    assert (frames.selection, len(frames.colors), frames.counts["mapping_pass_used"]) == ("visibility", 12, 7)
+    assert calls["open_log"] == 1 + (job.mount_source == "tf")  # the mount is read from /tf only with a gimbal
+    assert calls["to_image"] == 24  # 12 colour + 12 depth, each once
+
+
 def test_a_b_cylinder_wider_than_a_rock_is_not_reconstructed(tmp_path: Path) -> None:
     run = make_run(tmp_path, second_target=False, n_per_circle=3)
     targets = json.loads((run / "targets.json").read_text())

@@ -91,18 +91,31 @@ def camera_from_dict(d: Mapping[str, Any]) -> CameraModel:
                        frame_id=str(d.get("frame_id", "")))
 
 
-def _decode(msgs: list[Any], bad: dict[str, int], what: str) -> list[Image]:
-    """Decoded images; a message that does not decode is counted in ``bad`` under "what: reason"."""
-    from pbrcli.io.messages import to_image
+class _Decoder:
+    """Decodes each log message at most once (the mapping pass and the frames seeing the target share many)."""
 
-    out = []
-    for m in msgs:
-        try:
-            out.append(to_image(m.decode(), m.msgtype))
-        except BadMessage as exc:
-            key = f"{what}: {exc.message}"
-            bad[key] = bad.get(key, 0) + 1
-    return out
+    def __init__(self) -> None:
+        self._done: dict[int, Image | str] = {}
+
+    def __call__(self, msgs: list[Any], bad: dict[str, int], what: str) -> list[Image]:
+        """Decoded images; a message that does not decode is counted in ``bad`` under "what: reason"."""
+        from pbrcli.io.messages import to_image
+
+        out = []
+        for m in msgs:
+            got = self._done.get(id(m))
+            if got is None:
+                try:
+                    got = to_image(m.decode(), m.msgtype)
+                except BadMessage as exc:
+                    got = exc.message
+                self._done[id(m)] = got
+            if isinstance(got, str):
+                key = f"{what}: {got}"
+                bad[key] = bad.get(key, 0) + 1
+            else:
+                out.append(got)
+        return out
 
 
 def _no_frames_reason(what: str, n_bad: int, bad: Mapping[str, int], other: int) -> str:
@@ -138,8 +151,10 @@ def load_frames(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bo
     window), and those frames are taken instead, with
     ``counts["mapping_pass_used"]`` saying how many the pass had.
     """
+    raw, cam_poses = _read(job, cfg, camera, need_depth)
+    decode = _Decoder()
     try:
-        frames: Frames | None = _load_frames(job, cfg, camera, need_depth)
+        frames: Frames | None = _assemble(job, cfg, camera, need_depth, raw, cam_poses, decode)
         short: NotReconstructed | None = None
     except NotReconstructed as exc:
         frames, short = None, exc
@@ -148,7 +163,7 @@ def load_frames(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bo
         return frames
     n_pass = 0 if frames is None else len(frames.colors)
     try:
-        seen = _load_frames(replace(job, windows=[]), cfg, camera, need_depth)
+        seen = _assemble(replace(job, windows=[]), cfg, camera, need_depth, raw, cam_poses, decode)
     except NotReconstructed:
         if frames is None and short is not None:
             raise short from None
@@ -160,35 +175,62 @@ def load_frames(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bo
     return frames
 
 
-def _load_frames(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bool) -> Frames:
-    from pbrcli.io.logs import open_log
-
-    rc = cfg.reconstruction
-    cyl = BCylinder.from_dict(job.b_cylinder)
-    poses = np.load(Path(job.run_path) / "poses.npy", allow_pickle=False)
-    cam_poses = CameraPoses(poses, job_mount(job, camera), cfg.poses.max_gap_s)
+def _topics(job: TargetJob, need_depth: bool) -> list[str]:
     if job.color_topic is None:
         raise NotReconstructed("the log has no colour image topic")
     if need_depth and job.depth_topic is None:
         raise NotReconstructed("the log has no depth image topic (try --method sfm)")
-    topics = [job.color_topic] + ([job.depth_topic] if need_depth and job.depth_topic else [])
-    use_windows = bool(job.windows)
+    return [job.color_topic] + ([job.depth_topic] if need_depth and job.depth_topic else [])
 
-    def wanted(log_time: float) -> bool:
-        if use_windows:
-            return any(a - WINDOW_SLACK_S <= log_time <= b + WINDOW_SLACK_S for a, b in job.windows)
-        T = cam_poses.at(log_time)
-        return T is not None and bool(sees_cylinder(T[None], camera, cyl, rc.depth_min, rc.depth_max)[0])
 
+def _in_pass(job: TargetJob, log_time: float) -> bool:
+    return any(a - WINDOW_SLACK_S <= log_time <= b + WINDOW_SLACK_S for a, b in job.windows)
+
+
+def _seeing(cfg: Config, camera: CameraModel, cyl: BCylinder, cam_poses: CameraPoses, log_time: float) -> bool:
+    rc = cfg.reconstruction
+    T = cam_poses.at(log_time)
+    return T is not None and bool(sees_cylinder(T[None], camera, cyl, rc.depth_min, rc.depth_max)[0])
+
+
+def _read(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bool
+          ) -> tuple[dict[str, list[Any]], CameraPoses]:
+    """One pass over the log: the image messages in the mapping pass or seeing the b-cylinder (undecoded).
+
+    Both selections come from this one read (:func:`load_frames` may need
+    the second); the camera poses with them.
+    """
+    from pbrcli.io.logs import open_log
+
+    cyl = BCylinder.from_dict(job.b_cylinder)
+    poses = np.load(Path(job.run_path) / "poses.npy", allow_pickle=False)
+    cam_poses = CameraPoses(poses, job_mount(job, camera), cfg.poses.max_gap_s)
+    topics = _topics(job, need_depth)
     raw: dict[str, list[Any]] = {t: [] for t in topics}
     with open_log(job.log_paths) as log:
         for m in log.messages(topics):
-            if wanted(m.log_time):
+            if (job.windows and _in_pass(job, m.log_time)) or _seeing(cfg, camera, cyl, cam_poses, m.log_time):
                 raw[m.topic].append(m)
+    return raw, cam_poses
+
+
+def _assemble(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bool, raw: dict[str, list[Any]],
+              cam_poses: CameraPoses, decode: _Decoder) -> Frames:
+    """The frames of one selection: the mapping pass (``job.windows``) or, without windows, those seeing the target."""
+    rc = cfg.reconstruction
+    cyl = BCylinder.from_dict(job.b_cylinder)
+    _topics(job, need_depth)
+    use_windows = bool(job.windows)
+
+    def wanted(log_time: float) -> bool:
+        return _in_pass(job, log_time) if use_windows else _seeing(cfg, camera, cyl, cam_poses, log_time)
+
     counts: dict[str, int] = {}
     bad: dict[str, int] = {}
-    colors = _decode(raw[job.color_topic], bad, "color")
-    depths = _decode(raw[job.depth_topic], bad, "depth") if need_depth and job.depth_topic else []
+    assert job.color_topic is not None
+    colors = decode([m for m in raw[job.color_topic] if wanted(m.log_time)], bad, "color")
+    depths = (decode([m for m in raw[job.depth_topic] if wanted(m.log_time)], bad, "depth")
+              if need_depth and job.depth_topic else [])
     if use_windows:
         colors = [c for c in colors if in_windows(np.array([c.t]), job.windows)[0]]
         depths = [d for d in depths if in_windows(np.array([d.t]), job.windows)[0]]
