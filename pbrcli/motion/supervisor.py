@@ -300,7 +300,7 @@ class MotionSupervisor:
                 self.duplicates[tid] = dup
                 return [self._go(t, MotionState.SEARCH, tid, f"target converged within "
                                  f"{self.duplicate_radius:g} m of mapped target {dup}: not mapped again")]
-            wide = self._too_wide(tid)
+            wide = self._refuse_if_too_wide(tid)
             if wide is not None:
                 # Dropped, not kept: the rock inside is found again as a target of its own.
                 self.dropped.add(tid)
@@ -415,8 +415,8 @@ class MotionSupervisor:
             reason += " (no b-cylinder: no mapping plan)"
         return self._go(t, MotionState.MAPPING, tid, reason, plan)
 
-    def _too_wide(self, tid: int) -> str | None:
-        """Why a converged target is not mapped for the width of its b-cylinder (None: it is mapped).
+    def _refuse_if_too_wide(self, tid: int) -> str | None:
+        """Refuse a converged target too wide to map: record it in :attr:`too_wide` and say why (None: map it).
 
         A b-cylinder wider than ``max_mapping_radius`` holds no single rock:
         the target's points spread over a rock and what lies around it
@@ -446,7 +446,7 @@ class MotionSupervisor:
             if dup is not None:
                 self.duplicates[tid] = dup
                 continue
-            if self._too_wide(tid) is not None:
+            if self._refuse_if_too_wide(tid) is not None:
                 continue
             return [self._start_mapping(t, tid, "target converged")]
         while self.converging_queue:
