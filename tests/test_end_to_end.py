@@ -157,7 +157,7 @@ def test_report_analyses_every_pbr_with_its_base_seen(chain: Chain) -> None:
     defined by sub-millimetre gaps and the same log gave 11.9 to 18.9 deg
     for a truth of 14.0. Measured on this log after it: 14.2 deg for a truth
     of 13.63 (`make demo`'s chain); blender_field's scripted survey: all 7
-    PBRs within 2.1 deg (docs/fragility.md).
+    PBRs within 1.3 deg (tests/test_end_to_end_field.py, docs/fragility.md).
     """
     rows = {r["id"]: r for r in chain.fragility["pbrs"]}
     for pbr in chain.truth["pbrs"]:
