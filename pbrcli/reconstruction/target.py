@@ -193,12 +193,17 @@ def _seeing(cfg: Config, camera: CameraModel, cyl: BCylinder, cam_poses: CameraP
     return T is not None and bool(sees_cylinder(T[None], camera, cyl, rc.depth_min, rc.depth_max)[0])
 
 
+#: A log message kept by :func:`_read`, with whether it is in the mapping pass and whether its pose sees the target.
+_Kept = tuple[Any, bool, bool]
+
+
 def _read(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bool
-          ) -> tuple[dict[str, list[Any]], CameraPoses]:
+          ) -> tuple[dict[str, list[_Kept]], CameraPoses]:
     """One pass over the log: the image messages in the mapping pass or seeing the b-cylinder (undecoded).
 
-    Both selections come from this one read (:func:`load_frames` may need
-    the second); the camera poses with them.
+    Both selections come from this one read, each message tagged with both
+    tests (:func:`load_frames` may need the second selection); the camera
+    poses with them.
     """
     from pbrcli.io.logs import open_log
 
@@ -206,31 +211,30 @@ def _read(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bool
     poses = np.load(Path(job.run_path) / "poses.npy", allow_pickle=False)
     cam_poses = CameraPoses(poses, job_mount(job, camera), cfg.poses.max_gap_s)
     topics = _topics(job, need_depth)
-    raw: dict[str, list[Any]] = {t: [] for t in topics}
+    raw: dict[str, list[_Kept]] = {t: [] for t in topics}
     with open_log(job.log_paths) as log:
         for m in log.messages(topics):
-            if (job.windows and _in_pass(job, m.log_time)) or _seeing(cfg, camera, cyl, cam_poses, m.log_time):
-                raw[m.topic].append(m)
+            in_pass = bool(job.windows) and _in_pass(job, m.log_time)
+            seeing = _seeing(cfg, camera, cyl, cam_poses, m.log_time)
+            if in_pass or seeing:
+                raw[m.topic].append((m, in_pass, seeing))
     return raw, cam_poses
 
 
-def _assemble(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bool, raw: dict[str, list[Any]],
+def _assemble(job: TargetJob, cfg: Config, camera: CameraModel, need_depth: bool, raw: dict[str, list[_Kept]],
               cam_poses: CameraPoses, decode: _Decoder) -> Frames:
     """The frames of one selection: the mapping pass (``job.windows``) or, without windows, those seeing the target."""
     rc = cfg.reconstruction
     cyl = BCylinder.from_dict(job.b_cylinder)
-    _topics(job, need_depth)
     use_windows = bool(job.windows)
 
-    def wanted(log_time: float) -> bool:
-        return _in_pass(job, log_time) if use_windows else _seeing(cfg, camera, cyl, cam_poses, log_time)
+    def selected(topic: str | None) -> list[Any]:
+        return [m for m, in_pass, seeing in raw.get(topic or "", []) if (in_pass if use_windows else seeing)]
 
     counts: dict[str, int] = {}
     bad: dict[str, int] = {}
-    assert job.color_topic is not None
-    colors = decode([m for m in raw[job.color_topic] if wanted(m.log_time)], bad, "color")
-    depths = (decode([m for m in raw[job.depth_topic] if wanted(m.log_time)], bad, "depth")
-              if need_depth and job.depth_topic else [])
+    colors = decode(selected(job.color_topic), bad, "color")
+    depths = decode(selected(job.depth_topic), bad, "depth") if need_depth and job.depth_topic else []
     if use_windows:
         colors = [c for c in colors if in_windows(np.array([c.t]), job.windows)[0]]
         depths = [d for d in depths if in_windows(np.array([d.t]), job.windows)[0]]
