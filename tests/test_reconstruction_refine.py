@@ -80,10 +80,11 @@ def test_refinement_of_exact_poses_changes_little(pass_: tuple) -> None:
 
 def test_candidate_pairs_neighbours_and_loops() -> None:
     poses = circle_poses(np.zeros(2), 2.0, (1.0, 1.5), 8, 0.0)
-    pairs = candidate_pairs(poses, 1, 0.6, 30.0, 1)
-    assert (0, 1) in pairs and (0, 2) not in pairs
-    assert (0, 8) in pairs  # the same angle on the next circle, 0.5 m above
-    assert all(i < j for i, j in pairs)
+    chain, loops = candidate_pairs(poses, 1, 0.6, 30.0, 1)
+    assert (0, 1) in chain and (0, 2) not in chain + loops
+    assert (0, 8) in loops  # the same angle on the next circle, 0.5 m above
+    assert not set(chain) & set(loops)
+    assert all(i < j for i, j in chain + loops)
 
 
 def test_single_frame_is_returned_unchanged(pass_: tuple) -> None:
@@ -119,3 +120,45 @@ def test_frames_without_usable_overlap_are_not_connected(pass_: tuple) -> None:
     assert res.connected is not None
     np.testing.assert_array_equal(res.connected, [False, False] + [True] * 8)
     assert res.summary()["unconnected_frames"] == 2
+
+
+def test_a_result_that_converged_wrong_is_registered_again_from_the_solution(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """One odometry result 12 cm off bends the pass unless it is registered again from what the others agree on.
+
+    Registration is replaced by exact relative poses (and a wrong one the
+    first time for pair 5 -> 6), so the test checks the solving, not Open3D's odometry.
+    """
+    cam = CameraModel.from_fov(160, 120, 70)
+    truth = circle_poses(np.zeros(2), 2.0, (1.5,), 12, 0.0)
+    logged = perturb(truth, smooth_pose_error(len(truth), np.random.default_rng(4), 0.2, 0.0))
+    wrong = np.eye(4)
+    wrong[:3, 3] = [0.12, 0.0, 0.0]
+    asked: list[tuple[tuple[int, int], np.ndarray]] = []
+
+    def register(self: PoseRefiner, imgs: object, K: object, T_init: np.ndarray, pairs: list,
+                 max_dt: float, max_dr_deg: float) -> tuple[list, int]:
+        from pbrcli.reconstruction.refine import _Odometry
+
+        out = []
+        for i, j in pairs:
+            asked.append(((i, j), T_init))
+            T_ji = invert(truth[j]) @ truth[i]
+            if (i, j) == (5, 6) and len([a for a, _ in asked if a == (5, 6)]) == 1:
+                T_ji = wrong @ T_ji
+            out.append(_Odometry(i, j, T_ji, np.eye(6) * 1e6))
+        return out, 0
+
+    monkeypatch.setattr(PoseRefiner, "_register", register)
+    refiner = PoseRefiner(cam, 0.3, 4.0, log_rotation_std_deg=None)
+    chain, _ = candidate_pairs(logged, refiner.neighbours, 0.0, 0.0, 0)
+    first, _ = refiner._register(None, None, logged, chain, 0.5, 10.0)
+    T, kept = refiner._solve_consistent(None, None, logged, [], first)
+    again = [T_init for pair, T_init in asked if pair == (5, 6)]
+    assert len(again) == 2, "pair 5 -> 6 was registered once only"
+    rel = _relative_errors(truth, T)
+    assert rel.max() < 0.005, rel
+    assert len(kept) == len(chain)
+    # Without a second registration the wrong result stays: the pass is bent by centimetres.
+    bent = refiner._solve(logged, [], first)
+    assert _relative_errors(truth, bent).max() > 0.02

@@ -88,6 +88,16 @@ class RefinementResult:
         return out
 
 
+@dataclass(frozen=True)
+class _Odometry:
+    """An accepted odometry result: frame i's pose in frame j's (``p_j = T_ji p_i``) and its information (6, 6)."""
+
+    i: int
+    j: int
+    T_ji: FloatArray
+    information: FloatArray
+
+
 def largest_component(n: int, edges: list[tuple[int, int]]) -> NDArray[np.bool_]:
     """Mask (n,) of the nodes in the largest connected component of the undirected graph ``edges``.
 
@@ -133,28 +143,28 @@ def anchor_to_log(T_ref: FloatArray, T_log: FloatArray) -> FloatArray:
     return np.asarray(G @ T_ref)
 
 
-def candidate_pairs(T_w_c: FloatArray, neighbours: int, loop_distance: float,
-                    loop_angle_deg: float, max_loops_per_frame: int) -> list[tuple[int, int]]:
-    """Pairs (i, j), i < j, to register: j - i <= ``neighbours``, plus loop pairs.
+def candidate_pairs(T_w_c: FloatArray, neighbours: int, loop_distance: float, loop_angle_deg: float,
+                    max_loops_per_frame: int) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+    """Pairs (i, j), i < j, to register: the chain (j - i <= ``neighbours``) and the loop pairs.
 
     A loop pair has camera centres within ``loop_distance`` (m) and optical
-    axes within ``loop_angle_deg``; each frame gets at most
-    ``max_loops_per_frame`` of them, the closest first.
+    axes within ``loop_angle_deg``, and is not a chain pair; each frame gets
+    at most ``max_loops_per_frame`` of them, the closest first.
     """
     n = len(T_w_c)
-    pairs = {(i, j) for i in range(n) for j in range(i + 1, min(n, i + neighbours + 1))}
+    chain = [(i, j) for i in range(n) for j in range(i + 1, min(n, i + neighbours + 1))]
     c = T_w_c[:, :3, 3]
     z = T_w_c[:, :3, 2]
     d = np.linalg.norm(c[:, None] - c[None], axis=2)
-    cos = z @ z.T
-    ok = (d <= loop_distance) & (cos >= np.cos(np.radians(loop_angle_deg)))
     idx = np.arange(n)
+    ok = (d <= loop_distance) & (z @ z.T >= np.cos(np.radians(loop_angle_deg)))
     ok &= (idx[None, :] - idx[:, None]) > neighbours
+    loops = set()
     for i in range(n):
         js = np.flatnonzero(ok[i])
         for j in js[np.argsort(d[i, js])][:max_loops_per_frame]:
-            pairs.add((i, int(j)))
-    return sorted(pairs)
+            loops.add((i, int(j)))
+    return chain, sorted(loops)
 
 
 class PoseRefiner:
@@ -197,7 +207,9 @@ class PoseRefiner:
                  max_loops_per_frame: int = 2, min_fitness: float = 0.3, max_correction: float = 0.5,
                  max_correction_deg: float = 10.0, prior_translation_std: float = 10.0,
                  prior_rotation_std_deg: float = 0.5, loop_tolerance: float = 0.15,
-                 loop_tolerance_deg: float = 3.0, log_rotation_std_deg: float | None = 0.1) -> None:
+                 loop_tolerance_deg: float = 3.0, log_rotation_std_deg: float | None = 0.1,
+                 outlier_translation: float = 0.04, outlier_rotation_deg: float = 2.0,
+                 max_outlier_rounds: int = 10) -> None:
         self.camera = camera
         self.depth_min, self.depth_max = depth_min, depth_max
         self.factor = max(1, int(np.ceil(camera.width / max_width)))
@@ -209,6 +221,8 @@ class PoseRefiner:
         self.prior_t, self.prior_r = prior_translation_std, np.radians(prior_rotation_std_deg)
         self.loop_tolerance, self.loop_tolerance_deg = loop_tolerance, loop_tolerance_deg
         self.log_rotation_std = None if log_rotation_std_deg is None else np.radians(log_rotation_std_deg)
+        self.outlier_translation, self.outlier_rotation_deg = outlier_translation, outlier_rotation_deg
+        self.max_outlier_rounds = max_outlier_rounds
 
     def _small(self, color: NDArray[np.uint8], depth: NDArray[np.floating]) -> tuple[FloatArray, FloatArray]:
         f = self.factor
@@ -233,26 +247,25 @@ class PoseRefiner:
         small = CameraModel(K, self.camera.width // f, self.camera.height // f)
         return open3d_intrinsics(small)
 
-    def _add_edges(self, graph: Any, imgs: list[Any], K: Any, T_init: FloatArray,
-                   pairs: list[tuple[int, int]], max_dt: float, max_dr_deg: float,
-                   uncertain: bool, accepted: list[tuple[int, int]]) -> tuple[int, int]:
-        """Register ``pairs`` by RGB-D odometry from the relative poses of ``T_init``; add the good ones.
+    def _register(self, imgs: list[Any], K: Any, T_init: FloatArray, pairs: list[tuple[int, int]],
+                  max_dt: float, max_dr_deg: float) -> tuple[list[_Odometry], int]:
+        """RGB-D odometry of ``pairs`` started from the relative poses of ``T_init``: the results kept, the count rejected.
 
-        The pairs kept are appended to ``accepted``.
+        A result is kept when its fitness is at least ``min_fitness`` and it
+        moved the start by at most ``max_dt`` (m) and ``max_dr_deg``.
         """
         import open3d as o3d
 
-        reg = o3d.pipelines.registration
         odo = o3d.t.pipelines.odometry
         criteria = [odo.OdometryConvergenceCriteria(20), odo.OdometryConvergenceCriteria(10),
                     odo.OdometryConvergenceCriteria(5)]
-        added = rejected = 0
+        kept: list[_Odometry] = []
+        rejected = 0
         for i, j in pairs:
             init = invert(T_init[j]) @ T_init[i]  # source i -> target j
             try:
                 res = odo.rgbd_odometry_multi_scale(
-                    imgs[i], imgs[j], K, to_tensor(init), 1.0, self.depth_max, criteria,
-                    odo.Method.Hybrid)
+                    imgs[i], imgs[j], K, to_tensor(init), 1.0, self.depth_max, criteria, odo.Method.Hybrid)
             except RuntimeError:
                 rejected += 1
                 continue
@@ -264,18 +277,29 @@ class PoseRefiner:
                 continue
             info = odo.compute_odometry_information_matrix(
                 imgs[i].depth, imgs[j].depth, K, to_tensor(T_ji), 0.07, 1.0, self.depth_max).numpy()
-            graph.edges.append(reg.PoseGraphEdge(i + 1, j + 1, T_ji, info.astype(np.float64),
-                                                 uncertain=uncertain))
-            accepted.append((i, j))
-            added += 1
-        return added, rejected
+            kept.append(_Odometry(i, j, T_ji, info.astype(np.float64)))
+        return kept, rejected
 
-    @staticmethod
-    def _optimise(graph: Any, n: int) -> FloatArray:
-        """Levenberg-Marquardt over the graph with the anchor (node 0) fixed; the frames' poses."""
+    def _solve(self, T_log: FloatArray, rotation_pairs: list[tuple[int, int]],
+               odometry: list[_Odometry]) -> FloatArray:
+        """Levenberg-Marquardt over the pose graph (anchor node 0 fixed, see the module text); the frames' poses."""
         import open3d as o3d
 
         reg = o3d.pipelines.registration
+        n = len(T_log)
+        graph = reg.PoseGraph()
+        graph.nodes.append(reg.PoseGraphNode(np.eye(4)))  # node 0: the world anchor, fixed
+        prior_info = np.diag([1 / self.prior_r ** 2] * 3 + [1 / self.prior_t ** 2] * 3)
+        for i in range(n):
+            graph.nodes.append(reg.PoseGraphNode(T_log[i]))
+            graph.edges.append(reg.PoseGraphEdge(i + 1, 0, T_log[i], prior_info, uncertain=False))
+        if self.log_rotation_std is not None:
+            rot_info = np.diag([1 / self.log_rotation_std ** 2] * 3 + [0.0] * 3)
+            for i, j in rotation_pairs:
+                graph.edges.append(reg.PoseGraphEdge(i + 1, j + 1, invert(T_log[j]) @ T_log[i], rot_info,
+                                                     uncertain=False))
+        for e in odometry:
+            graph.edges.append(reg.PoseGraphEdge(e.i + 1, e.j + 1, e.T_ji, e.information, uncertain=False))
         option = reg.GlobalOptimizationOption(max_correspondence_distance=0.07, edge_prune_threshold=0.25,
                                               preference_loop_closure=1.0, reference_node=0)
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
@@ -284,12 +308,46 @@ class PoseRefiner:
         anchor = invert(np.asarray(graph.nodes[0].pose))
         return np.array([anchor @ np.asarray(graph.nodes[i + 1].pose) for i in range(n)])
 
+    def _solve_consistent(self, imgs: list[Any], K: Any, T_log: FloatArray, rotation_pairs: list[tuple[int, int]],
+                          odometry: list[_Odometry]) -> tuple[FloatArray, list[_Odometry]]:
+        """Solve; register again, from the solution, the pairs it disagrees with; solve again, until all agree.
+
+        An odometry result started decimetres off (the log's drift between
+        the frames) can converge a few centimetres and degrees wrong; kept,
+        it bends the pass, and two passes of one target land 5-10 cm apart
+        (a doubled surface). The solution of all the edges is much nearer
+        the truth than such a start, so the pair is registered again from
+        the solution's relative pose (once; within ``loop_tolerance`` of it)
+        and the graph solved again; a pair still disagreeing after that is
+        dropped. Disagreement: ``max(|dt| / outlier_translation, angle /
+        outlier_rotation_deg)`` of ``T_ji^-1 T_j^-1 T_i``; above 1 is
+        disagreeing.
+        """
+        T = self._solve(T_log, rotation_pairs, odometry)
+        tried: set[tuple[int, int]] = set()
+        for _ in range(self.max_outlier_rounds):
+            bad = self._disagreement(T, odometry) > 1.0
+            if not bad.any():
+                break
+            retry = [(e.i, e.j) for e, b in zip(odometry, bad, strict=True) if b and (e.i, e.j) not in tried]
+            tried.update(retry)
+            again, _ = self._register(imgs, K, T, retry, self.loop_tolerance, self.loop_tolerance_deg)
+            odometry = [e for e, b in zip(odometry, bad, strict=True) if not b] + again
+            T = self._solve(T_log, rotation_pairs, odometry)
+        return T, odometry
+
+    def _disagreement(self, T: FloatArray, odometry: list[_Odometry]) -> FloatArray:
+        if not odometry:
+            return np.zeros(0)
+        E = np.array([invert(e.T_ji) @ invert(T[e.j]) @ T[e.i] for e in odometry])
+        dt, dr = pose_corrections(np.broadcast_to(np.eye(4), E.shape), E)
+        return np.asarray(np.maximum(dt / self.outlier_translation, dr / self.outlier_rotation_deg))
+
     def step(self, colors: list[NDArray[np.uint8]], depths: list[NDArray[np.floating]],
              T_w_c: FloatArray) -> RefinementResult:
         """Refine the poses (N, 4, 4) of the frames ``colors[i]``, ``depths[i]``."""
         import open3d as o3d
 
-        reg = o3d.pipelines.registration
         n = len(T_w_c)
         T_log = np.asarray(T_w_c, dtype=np.float64)
         if n < 2:
@@ -300,36 +358,21 @@ class PoseRefiner:
             cs, ds = self._small(c, d)
             imgs.append(o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(to_tensor(cs)),
                                                  o3d.t.geometry.Image(to_tensor(ds))))
-        graph = reg.PoseGraph()
-        graph.nodes.append(reg.PoseGraphNode(np.eye(4)))  # node 0: the world anchor, fixed
-        prior_info = np.diag([1 / self.prior_r ** 2] * 3 + [1 / self.prior_t ** 2] * 3)
-        for i in range(n):
-            graph.nodes.append(reg.PoseGraphNode(T_log[i]))
-            graph.edges.append(reg.PoseGraphEdge(i + 1, 0, T_log[i], prior_info, uncertain=False))
-        pairs = candidate_pairs(T_log, self.neighbours, self.loop_distance,
-                                self.loop_angle_deg, self.max_loops_per_frame)
-        chain = [(i, j) for i, j in pairs if j - i <= self.neighbours]
-        loops = [(i, j) for i, j in pairs if j - i > self.neighbours]
+        chain, loops = candidate_pairs(T_log, self.neighbours, self.loop_distance, self.loop_angle_deg,
+                                       self.max_loops_per_frame)
+        rotation_pairs = [(i, j) for i, j in chain if j == i + 1]
         # Stage 1: neighbours in time, started from the logged relative poses
         # (drift between them is small). Stage 2: loop pairs, started from the
         # stage-1 poses, because the log's drift between passes that are far
         # apart in time (decimetres) is beyond odometry's basin of convergence;
         # a loop result must agree with stage 1 to within loop_tolerance.
-        if self.log_rotation_std is not None:
-            rot_info = np.diag([1 / self.log_rotation_std ** 2] * 3 + [0.0] * 3)
-            for i in range(n - 1):
-                graph.edges.append(reg.PoseGraphEdge(i + 1, i + 2, invert(T_log[i + 1]) @ T_log[i], rot_info,
-                                                     uncertain=False))
-        accepted: list[tuple[int, int]] = []
-        e1, r1 = self._add_edges(graph, imgs, K, T_log, chain, self.max_correction,
-                                 self.max_correction_deg, uncertain=False, accepted=accepted)
-        T_mid = self._optimise(graph, n) if e1 else T_log.copy()
-        e2, r2 = self._add_edges(graph, imgs, K, T_mid, loops, self.loop_tolerance,
-                                 self.loop_tolerance_deg, uncertain=True, accepted=accepted)
-        if e2:
-            self._optimise(graph, n)
-        n_edges, n_rejected = e1 + e2, r1 + r2
-        anchor = invert(np.asarray(graph.nodes[0].pose))
-        T_ref = anchor_to_log(np.array([anchor @ np.asarray(graph.nodes[i + 1].pose) for i in range(n)]), T_log)
+        odometry, r1 = self._register(imgs, K, T_log, chain, self.max_correction, self.max_correction_deg)
+        T_mid, odometry = self._solve_consistent(imgs, K, T_log, rotation_pairs, odometry) if odometry else (T_log, [])
+        looped, r2 = self._register(imgs, K, T_mid, loops, self.loop_tolerance, self.loop_tolerance_deg)
+        T_opt, odometry = self._solve_consistent(imgs, K, T_log, rotation_pairs, odometry + looped) if looped else (
+            T_mid, odometry)
+        n_edges, n_rejected = len(odometry), len(chain) + len(loops) - len(odometry)
+        T_ref = anchor_to_log(T_opt, T_log)
         dt, dr = pose_corrections(T_log, T_ref)
-        return RefinementResult(T_ref, dt, dr, n_edges, n_rejected, largest_component(n, accepted))
+        return RefinementResult(T_ref, dt, dr, n_edges, n_rejected,
+                                largest_component(n, [(e.i, e.j) for e in odometry]))
