@@ -399,3 +399,17 @@ def test_a_box_glued_to_the_image_never_converges() -> None:
     assert states and set(states) == {"deregistered"}
     assert all(t.state == TargetState.TRACKING for t in tracker.targets.values())
     assert kinds(events).count("target_created") >= 10
+
+
+def test_mark_duplicate_deregisters_and_names_the_mapped_target() -> None:
+    tracker = PointsTracker(PointsConfig(), np.random.default_rng(0))
+    fly_circle(tracker, 40)
+    T = circle_pose(0)
+    tracker.step(CameraView(50.0, T, CAM), np.array([[40.0, 40.0, 80.0, 80.0]]), [2], True)
+    ev = tracker.mark_duplicate(2, 1, 60.0)
+    assert kinds(ev) == ["target_duplicate", "target_state", "target_deregistered"]
+    assert ev[0].data["of"] == 1
+    assert ev[0].data["distance"] == pytest.approx(
+        np.linalg.norm(tracker.targets[1].centre - tracker.history[-1].centre))
+    assert 2 not in tracker.targets and tracker.history[-1].duplicate_of == 1
+    assert tracker.history[-1].to_record()["duplicate_of"] == 1

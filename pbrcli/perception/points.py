@@ -166,6 +166,22 @@ class PointsTracker:
                 self._check_duplicate(other, t, events)
         return events
 
+    def mark_duplicate(self, target_id: int, of: int, t: float) -> list[TargetEvent]:
+        """Deregister live target ``target_id`` at log time ``t`` as a second target on the rock of target ``of``.
+
+        The target keeps ``duplicate_of = of`` (targets.json), so that
+        neither reconstruct nor the report takes it for a rock of its own;
+        the ``target_duplicate`` event carries the distance (m) between
+        their centres.
+        """
+        target = self._live(target_id)
+        other = next((tg for tg in self.all_targets() if tg.id == of), None)
+        dist = float(np.linalg.norm(other.centre - target.centre)) if other is not None else float("nan")
+        target.duplicate_of = of
+        events = [TargetEvent(t, "target_duplicate", target.id, {"of": of, "distance": dist})]
+        self._deregister(target, t, "duplicate", events)
+        return events
+
     def drop(self, target_id: int, t: float, reason: str) -> list[TargetEvent]:
         """Deregister target ``target_id`` at log time ``t`` for ``reason`` (e.g. unverified after a full circle).
 
@@ -259,9 +275,7 @@ class PointsTracker:
         dist = np.linalg.norm(np.array([tg.centre for tg in mapped]) - target.centre, axis=1)
         k = int(np.argmin(dist))
         if dist[k] <= self.cfg.duplicate_radius:
-            target.duplicate_of = mapped[k].id
-            events.append(TargetEvent(t, "target_duplicate", target.id, {"of": mapped[k].id, "distance": float(dist[k])}))
-            self._deregister(target, t, "duplicate", events)
+            events.extend(self.mark_duplicate(target.id, mapped[k].id, t))
 
     def _age(self, t: float, seen: set[int], events: list[TargetEvent]) -> None:
         """Count one more iteration without confirmation for every live target not in ``seen``; deregister the overdue."""

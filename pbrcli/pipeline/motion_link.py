@@ -5,7 +5,9 @@ After every tracking iteration (a frame or a timer tick) the replay tells the
 centres and (for converging and converged targets) b-cylinders, and the UAV's
 latest logged position. Each decision becomes a ``motion`` event; a decision
 that drops a target as unverified is passed to the points tracker
-(``PointsTracker.drop``); a decision that carries a plan has it saved as
+(``PointsTracker.drop``), and a target the supervisor found to be a second
+one on a rock it mapped is deregistered as that one's duplicate
+(``PointsTracker.mark_duplicate``); a decision that carries a plan has it saved as
 ``RUN/plans/<id>/<kind>.json`` and a ``plan`` event. The points tracker
 generates new targets only while the supervisor is in ``search``.
 """
@@ -112,6 +114,12 @@ class MotionLink:
                                "file": rel})
             if d.drop_target and d.target_id is not None and d.target_id in points.targets:
                 events.extend(_as_dicts(points.drop(int(d.target_id), d.t, "unverified")))
+        # The supervisor maps a rock once; a second target on it (converged within
+        # duplicate_radius of one it mapped) is deregistered as that one's duplicate, or
+        # reconstruct and the report would take it for a rock of its own.
+        for tid, of in self.supervisor.duplicates.items():
+            if tid in points.targets:
+                events.extend(_as_dicts(points.mark_duplicate(int(tid), int(of), t)))
         return events
 
 
