@@ -29,8 +29,12 @@ logged relative pose is nearly right. So
    the position: measured on the simulator, odometry's relative rotation
    was worse than the log's, 0.21 vs 0.08 deg median);
 3. Levenberg-Marquardt (Open3D ``global_optimization``) finds the poses
-   that agree with the odometry, and :func:`anchor_to_log` moves them
-   rigidly onto the logged poses (least squares): the relative geometry
+   that agree with the odometry; a pair the solution disagrees with (more
+   than 4 cm or 2 deg) is registered again from the solution, whose
+   relative pose is much nearer the truth than the log's was, and the graph
+   solved again (:meth:`PoseRefiner._solve_consistent`). Then
+   :func:`anchor_to_log` moves them rigidly onto the logged poses (least
+   squares): the relative geometry
    comes from the images and the placement in the world from the log, so
    the cloud stays georeferenced.
 
@@ -200,6 +204,14 @@ class PoseRefiner:
         with exact odometry edges). The rotation prior is the log's attitude
         accuracy (0.5 deg): odometry's relative rotations are worse than the
         log's and, chained, bend the pass by degrees (see the module text).
+    outlier_translation, outlier_rotation_deg : float
+        A pair whose odometry result the graph's solution disagrees with by
+        more than this (m, deg) is registered again from the solution
+        (:meth:`_solve_consistent`). Measured on blender_field's seven
+        scripted targets: 3 cm / 1 deg re-registers so many pairs that passes
+        fall apart; 7 cm / 3 deg leaves one target's circles 4 cm apart.
+    max_outlier_rounds : int
+        Solves after the first, at most.
     """
 
     def __init__(self, camera: CameraModel, depth_min: float, depth_max: float, max_width: int = 320,
