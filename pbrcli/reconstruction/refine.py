@@ -209,7 +209,7 @@ class PoseRefiner:
         more than this (m, deg) is registered again from the solution
         (:meth:`_solve_consistent`). Measured on blender_field scripted
         at ``--seed 0`` (per-frame point error after a rigid fit, p90): 4 cm
-        / 2 deg gave 1.6-2.1 cm on targets 15 and 17; 3 cm / 1 deg 15 cm on
+        / 2 deg gave 1.5-1.8 cm on targets 15 and 17; 3 cm / 1 deg 15 cm on
         target 15 (pairs dropped that held its pass together); 7 cm / 3 deg
         kept three frames of target 15 joined 0.5 m off by a wrong pair.
     max_outlier_rounds : int
