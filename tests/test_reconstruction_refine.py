@@ -162,3 +162,18 @@ def test_a_result_that_converged_wrong_is_registered_again_from_the_solution(
     # Without a second registration the wrong result stays: the pass is bent by centimetres.
     bent = refiner._solve(logged, [], first)
     assert _relative_errors(truth, bent).max() > 0.02
+
+
+def test_a_dropped_pair_is_kept_only_where_it_alone_joins_two_large_parts() -> None:
+    from pbrcli.reconstruction.refine import _bridging, _Odometry
+
+    def odo(i: int, j: int) -> _Odometry:
+        return _Odometry(i, j, np.eye(4), np.eye(6))
+
+    # Frames 0-11 and 12-23 chained, 24-26 chained; pairs dropped: 11-12 (two parts of 12),
+    # 23-24 (a part of 3), 5-6 (inside a part).
+    kept = [odo(i, i + 1) for i in (*range(11), *range(12, 23), 24, 25)]
+    dropped = [odo(11, 12), odo(23, 24), odo(5, 6)]
+    out = _bridging(27, kept, dropped, 10)
+    assert [(e.i, e.j) for e in out] == [(11, 12)]
+    assert [(e.i, e.j) for e in _bridging(27, kept, dropped, 3)] == [(11, 12), (23, 24)]

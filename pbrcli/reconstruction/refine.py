@@ -102,6 +102,37 @@ class _Odometry:
     information: FloatArray
 
 
+def _bridging(n: int, kept: list[_Odometry], dropped: list[_Odometry], min_frames: int) -> list[_Odometry]:
+    """Those of ``dropped`` that join two groups of frames ``kept`` leaves apart, each of at least ``min_frames``.
+
+    Union-find over the ``n`` frames, ``dropped`` taken in the order given.
+    """
+    parent = list(range(n))
+    size = [1] * n
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    def union(a: int, b: int) -> None:
+        parent[a] = b
+        size[b] += size[a]
+
+    for e in kept:
+        a, b = find(e.i), find(e.j)
+        if a != b:
+            union(a, b)
+    out = []
+    for e in dropped:
+        a, b = find(e.i), find(e.j)
+        if a != b and min(size[a], size[b]) >= min_frames:
+            union(a, b)
+            out.append(e)
+    return out
+
+
 def largest_component(n: int, edges: list[tuple[int, int]]) -> NDArray[np.bool_]:
     """Mask (n,) of the nodes in the largest connected component of the undirected graph ``edges``.
 
@@ -214,6 +245,9 @@ class PoseRefiner:
         kept three frames of target 15 joined 0.5 m off by a wrong pair.
     max_outlier_rounds : int
         Solves after the first, at most.
+    min_bridged_frames : int
+        A disagreeing pair that alone joins two parts of the pass, each of
+        at least this many frames, is kept (see :meth:`_solve_consistent`).
     """
 
     def __init__(self, camera: CameraModel, depth_min: float, depth_max: float, max_width: int = 320,
@@ -223,7 +257,7 @@ class PoseRefiner:
                  prior_rotation_std_deg: float = 0.5, loop_tolerance: float = 0.15,
                  loop_tolerance_deg: float = 3.0, log_rotation_std_deg: float | None = 0.1,
                  outlier_translation: float = 0.04, outlier_rotation_deg: float = 2.0,
-                 max_outlier_rounds: int = 10) -> None:
+                 max_outlier_rounds: int = 10, min_bridged_frames: int = 10) -> None:
         self.camera = camera
         self.depth_min, self.depth_max = depth_min, depth_max
         self.factor = max(1, int(np.ceil(camera.width / max_width)))
@@ -237,6 +271,7 @@ class PoseRefiner:
         self.log_rotation_std = None if log_rotation_std_deg is None else np.radians(log_rotation_std_deg)
         self.outlier_translation, self.outlier_rotation_deg = outlier_translation, outlier_rotation_deg
         self.max_outlier_rounds = max_outlier_rounds
+        self.min_bridged_frames = min_bridged_frames
 
     def _small(self, color: NDArray[np.uint8], depth: NDArray[np.floating]) -> tuple[FloatArray, FloatArray]:
         f = self.factor
@@ -333,12 +368,15 @@ class PoseRefiner:
         the truth than such a start, so the pair is registered again from
         the solution's relative pose (once; within ``loop_tolerance`` of it)
         and the graph solved again; a pair still disagreeing after that is
-        dropped. Disagreement: ``max(|dt| / outlier_translation, angle /
+        dropped, unless it alone joins two parts of the pass of at least
+        ``min_bridged_frames`` each (then its last result is kept).
+        Disagreement: ``max(|dt| / outlier_translation, angle /
         outlier_rotation_deg)`` of ``T_ji^-1 T_j^-1 T_i``; above 1 is
         disagreeing.
         """
         T = self._solve(T_log, rotation_pairs, odometry)
         tried: set[tuple[int, int]] = set()
+        dropped: dict[tuple[int, int], _Odometry] = {}
         for _ in range(self.max_outlier_rounds):
             bad = self._disagreement(T, odometry) > 1.0
             if not bad.any():
@@ -346,7 +384,18 @@ class PoseRefiner:
             retry = [(e.i, e.j) for e, b in zip(odometry, bad, strict=True) if b and (e.i, e.j) not in tried]
             tried.update(retry)
             again, _ = self._register(imgs, K, T, retry, self.loop_tolerance, self.loop_tolerance_deg)
+            dropped.update({(e.i, e.j): e for e, b in zip(odometry, bad, strict=True) if b})
             odometry = [e for e, b in zip(odometry, bad, strict=True) if not b] + again
+            for e in again:
+                dropped.pop((e.i, e.j), None)
+            T = self._solve(T_log, rotation_pairs, odometry)
+        bridges = _bridging(len(T_log), odometry, list(dropped.values()), self.min_bridged_frames)
+        if bridges:
+            # A pair that alone ties a large part of the pass to the rest disagrees only with the
+            # log's rotations; dropped, that part is left out of the fusion (measured: a closed-loop
+            # target lost 50 of its 179 frames, and its contact). Small parts are let go: one such
+            # pair joined three frames 0.5 m off, a doubled surface.
+            odometry = odometry + bridges
             T = self._solve(T_log, rotation_pairs, odometry)
         return T, odometry
 
