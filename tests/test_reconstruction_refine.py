@@ -137,7 +137,7 @@ def test_a_result_that_converged_wrong_is_registered_again_from_the_solution(
     asked: list[tuple[tuple[int, int], np.ndarray]] = []
 
     def register(self: PoseRefiner, imgs: object, K: object, T_init: np.ndarray, pairs: list,
-                 max_dt: float, max_dr_deg: float) -> tuple[list, int]:
+                 max_dt: float, max_dr_deg: float) -> list:
         from pbrcli.reconstruction.refine import _Odometry
 
         out = []
@@ -147,12 +147,12 @@ def test_a_result_that_converged_wrong_is_registered_again_from_the_solution(
             if (i, j) == (5, 6) and len([a for a, _ in asked if a == (5, 6)]) == 1:
                 T_ji = wrong @ T_ji
             out.append(_Odometry(i, j, T_ji, np.eye(6) * 1e6))
-        return out, 0
+        return out
 
     monkeypatch.setattr(PoseRefiner, "_register", register)
     refiner = PoseRefiner(cam, 0.3, 4.0, log_rotation_std_deg=None)
     chain, _ = candidate_pairs(logged, refiner.neighbours, 0.0, 0.0, 0)
-    first, _ = refiner._register(None, None, logged, chain, 0.5, 10.0)
+    first = refiner._register(None, None, logged, chain, 0.5, 10.0)
     T, kept = refiner._solve_consistent(None, None, logged, [], first)
     again = [T_init for pair, T_init in asked if pair == (5, 6)]
     assert len(again) == 2, "pair 5 -> 6 was registered once only"

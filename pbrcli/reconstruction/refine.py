@@ -297,8 +297,8 @@ class PoseRefiner:
         return open3d_intrinsics(small)
 
     def _register(self, imgs: list[Any], K: Any, T_init: FloatArray, pairs: list[tuple[int, int]],
-                  max_dt: float, max_dr_deg: float) -> tuple[list[_Odometry], int]:
-        """RGB-D odometry of ``pairs`` started from the relative poses of ``T_init``: the results kept, the count rejected.
+                  max_dt: float, max_dr_deg: float) -> list[_Odometry]:
+        """RGB-D odometry of ``pairs`` started from the relative poses of ``T_init``: the results kept.
 
         A result is kept when its fitness is at least ``min_fitness`` and it
         moved the start by at most ``max_dt`` (m) and ``max_dr_deg``.
@@ -309,25 +309,22 @@ class PoseRefiner:
         criteria = [odo.OdometryConvergenceCriteria(20), odo.OdometryConvergenceCriteria(10),
                     odo.OdometryConvergenceCriteria(5)]
         kept: list[_Odometry] = []
-        rejected = 0
         for i, j in pairs:
             init = invert(T_init[j]) @ T_init[i]  # source i -> target j
             try:
                 res = odo.rgbd_odometry_multi_scale(
                     imgs[i], imgs[j], K, to_tensor(init), 1.0, self.depth_max, criteria, odo.Method.Hybrid)
             except RuntimeError:
-                rejected += 1
                 continue
             T_ji = res.transformation.numpy().astype(np.float64)
             dt, dr = pose_corrections(init[None], T_ji[None])
             if (not np.all(np.isfinite(T_ji)) or res.fitness < self.min_fitness
                     or dt[0] > max_dt or dr[0] > max_dr_deg):
-                rejected += 1
                 continue
             info = odo.compute_odometry_information_matrix(
                 imgs[i].depth, imgs[j].depth, K, to_tensor(T_ji), 0.07, 1.0, self.depth_max).numpy()
             kept.append(_Odometry(i, j, T_ji, info.astype(np.float64)))
-        return kept, rejected
+        return kept
 
     def _solve(self, T_log: FloatArray, rotation_pairs: list[tuple[int, int]],
                odometry: list[_Odometry]) -> FloatArray:
@@ -383,7 +380,7 @@ class PoseRefiner:
                 break
             retry = [(e.i, e.j) for e, b in zip(odometry, bad, strict=True) if b and (e.i, e.j) not in tried]
             tried.update(retry)
-            again, _ = self._register(imgs, K, T, retry, self.loop_tolerance, self.loop_tolerance_deg)
+            again = self._register(imgs, K, T, retry, self.loop_tolerance, self.loop_tolerance_deg)
             dropped.update({(e.i, e.j): e for e, b in zip(odometry, bad, strict=True) if b})
             odometry = [e for e, b in zip(odometry, bad, strict=True) if not b] + again
             for e in again:
@@ -429,9 +426,9 @@ class PoseRefiner:
         # stage-1 poses, because the log's drift between passes that are far
         # apart in time (decimetres) is beyond odometry's basin of convergence;
         # a loop result must agree with stage 1 to within loop_tolerance.
-        odometry, r1 = self._register(imgs, K, T_log, chain, self.max_correction, self.max_correction_deg)
+        odometry = self._register(imgs, K, T_log, chain, self.max_correction, self.max_correction_deg)
         T_mid, odometry = self._solve_consistent(imgs, K, T_log, rotation_pairs, odometry) if odometry else (T_log, [])
-        looped, r2 = self._register(imgs, K, T_mid, loops, self.loop_tolerance, self.loop_tolerance_deg)
+        looped = self._register(imgs, K, T_mid, loops, self.loop_tolerance, self.loop_tolerance_deg)
         T_opt, odometry = self._solve_consistent(imgs, K, T_log, rotation_pairs, odometry + looped) if looped else (
             T_mid, odometry)
         n_edges, n_rejected = len(odometry), len(chain) + len(loops) - len(odometry)
