@@ -177,3 +177,55 @@ def test_a_dropped_pair_is_kept_only_where_it_alone_joins_two_large_parts() -> N
     out = _bridging(27, kept, dropped, 10)
     assert [(e.i, e.j) for e in out] == [(11, 12)]
     assert [(e.i, e.j) for e in _bridging(27, kept, dropped, 3)] == [(11, 12), (23, 24)]
+
+
+def test_loop_pairs_join_two_parts_the_chain_left_apart(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A circle whose odometry fails cuts the chain; loop pairs to the other circle then join the parts.
+
+    Two circles of 12 frames, 0.3 m apart in height; the chain pairs between
+    them fail (as a high circle's mostly-invalid depth does), and the log
+    has the second circle 0.3 m off the first: beyond ``loop_tolerance``
+    (0.15 m) of the stage-1 poses, which between parts are the log's.
+    Registration returns exact relative poses where the start is within the
+    tolerance asked for, so the test checks the pair selection and solving.
+    """
+    from pbrcli.reconstruction.refine import _Odometry
+
+    cam = CameraModel.from_fov(160, 120, 70)
+    truth = circle_poses(np.zeros(2), 2.0, (1.5, 1.8), 12, 0.0)
+    logged = truth.copy()
+    logged[12:, :3, 3] += [0.3, 0.0, 0.0]
+
+    def register(self: PoseRefiner, imgs: object, K: object, T_init: np.ndarray, pairs: list,
+                 max_dt: float, max_dr_deg: float) -> list:
+        out = []
+        for i, j in pairs:
+            if (i < 12) != (j < 12) and j - i <= self.neighbours:
+                continue
+            T_ji = invert(truth[j]) @ truth[i]
+            dt, _ = pose_corrections((invert(T_init[j]) @ T_init[i])[None], T_ji[None])
+            if dt[0] <= max_dt:
+                out.append(_Odometry(i, j, T_ji, np.eye(6) * 1e6))
+        return out
+
+    monkeypatch.setattr(PoseRefiner, "_register", register)
+    blank = [np.zeros((120, 160, 3), np.uint8)] * 24, [np.zeros((120, 160), np.float32)] * 24
+    res = PoseRefiner(cam, 0.3, 4.0).step(*blank, logged)
+    assert res.connected is not None and res.connected.all()
+    joined = invert(res.T_w_c[0]) @ res.T_w_c[12]
+    assert pose_corrections((invert(truth[0]) @ truth[12])[None], joined[None])[0][0] < 0.005
+    # Held to loop_tolerance like any loop pair, the second circle is left out of the fusion.
+    monkeypatch.setattr(PoseRefiner, "_split_loops", lambda self, n, odometry, loops: (loops, []))
+    res = PoseRefiner(cam, 0.3, 4.0).step(*blank, logged)
+    assert res.connected is not None and res.connected.sum() == 12
+
+
+def test_only_loops_between_two_large_parts_get_the_chain_tolerance() -> None:
+    from pbrcli.reconstruction.refine import _Odometry
+
+    # Parts: 0-11, 12-23 (large), 24-26 (small, under min_bridged_frames = 10).
+    kept = [_Odometry(i, i + 1, np.eye(4), np.eye(6)) for i in (*range(11), *range(12, 23), 24, 25)]
+    loops = [(0, 5), (3, 15), (10, 25), (20, 26)]
+    within, across = PoseRefiner(CameraModel.from_fov(160, 120, 70), 0.3, 4.0)._split_loops(27, kept, loops)
+    assert across == [(3, 15)]
+    assert within == [(0, 5), (10, 25), (20, 26)]

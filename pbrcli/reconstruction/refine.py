@@ -133,22 +133,28 @@ def _bridging(n: int, kept: list[_Odometry], dropped: list[_Odometry], min_frame
     return out
 
 
+def components(n: int, edges: list[tuple[int, int]]) -> NDArray[np.int64]:
+    """Label (n,) of each node's connected component in the undirected graph ``edges``, numbered in node order."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    adj = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    return np.asarray(connected_components(adj, directed=False)[1], dtype=np.int64)
+
+
 def largest_component(n: int, edges: list[tuple[int, int]]) -> NDArray[np.bool_]:
     """Mask (n,) of the nodes in the largest connected component of the undirected graph ``edges``.
 
     Ties go to the component holding the lowest node index (deterministic).
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     if n == 0:
         return np.zeros(0, dtype=bool)
-    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
-    adj = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
-    _, labels = connected_components(adj, directed=False)
-    sizes = np.bincount(labels)
+    labels = components(n, edges)
     # argmax returns the first maximum; labels are numbered in node order.
-    return np.asarray(labels == int(np.argmax(sizes)))
+    return np.asarray(labels == int(np.argmax(np.bincount(labels))))
 
 
 def pose_corrections(T_before: FloatArray, T_after: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -220,7 +226,8 @@ class PoseRefiner:
     max_correction, max_correction_deg : float
         A neighbour pair's relative pose moved by more than this (m, deg) from the logged one is rejected.
     loop_tolerance, loop_tolerance_deg : float
-        A loop pair must agree this well (m, deg) with the poses refined from neighbour pairs.
+        A loop pair must agree this well (m, deg) with the poses refined from neighbour pairs,
+        unless it joins two parts those left apart (then ``max_correction``: :meth:`_split_loops`).
     log_rotation_std_deg : float or None
         Std (deg) of the logged relative rotation between consecutive frames:
         the attitude of a flight controller comes from its gyros and is
@@ -396,6 +403,26 @@ class PoseRefiner:
             T = self._solve(T_log, rotation_pairs, odometry)
         return T, odometry
 
+    def _split_loops(self, n: int, odometry: list[_Odometry], loops: list[tuple[int, int]]
+                     ) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+        """``loops`` split into those held to ``loop_tolerance`` and those joining two parts stage 1 left apart.
+
+        Stage 1 can leave a pass in parts, each of at least
+        ``min_bridged_frames``: a circle whose depth is mostly beyond
+        ``depth_max`` fails the fitness gate frame after frame and cuts the
+        chain (measured: a closed-loop pass's top circle at 6.5 m, 21 % valid
+        depth, left its base circle, 122 of 256 frames, out of the fusion, and
+        the rock without its seat). Between such parts the stage-1 poses are
+        the log's, so a loop pair joining them is held, as a chain pair is, to
+        ``max_correction``; smaller parts keep ``loop_tolerance`` (one loose
+        pair could join a few frames decimetres off).
+        """
+        labels = components(n, [(e.i, e.j) for e in odometry])
+        big = np.bincount(labels)[labels] >= self.min_bridged_frames
+        across = [(i, j) for i, j in loops if labels[i] != labels[j] and big[i] and big[j]]
+        joined = set(across)
+        return [p for p in loops if p not in joined], across
+
     def _disagreement(self, T: FloatArray, odometry: list[_Odometry]) -> FloatArray:
         if not odometry:
             return np.zeros(0)
@@ -428,7 +455,9 @@ class PoseRefiner:
         # a loop result must agree with stage 1 to within loop_tolerance.
         odometry = self._register(imgs, K, T_log, chain, self.max_correction, self.max_correction_deg)
         T_mid, odometry = self._solve_consistent(imgs, K, T_log, rotation_pairs, odometry) if odometry else (T_log, [])
-        looped = self._register(imgs, K, T_mid, loops, self.loop_tolerance, self.loop_tolerance_deg)
+        within, across = self._split_loops(n, odometry, loops)
+        looped = self._register(imgs, K, T_mid, within, self.loop_tolerance, self.loop_tolerance_deg)
+        looped += self._register(imgs, K, T_mid, across, self.max_correction, self.max_correction_deg)
         T_opt, odometry = self._solve_consistent(imgs, K, T_log, rotation_pairs, odometry + looped) if looped else (
             T_mid, odometry)
         n_edges, n_rejected = len(odometry), len(chain) + len(loops) - len(odometry)
