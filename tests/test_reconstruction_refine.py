@@ -215,17 +215,33 @@ def test_loop_pairs_join_two_parts_the_chain_left_apart(monkeypatch: pytest.Monk
     joined = invert(res.T_w_c[0]) @ res.T_w_c[12]
     assert pose_corrections((invert(truth[0]) @ truth[12])[None], joined[None])[0][0] < 0.005
     # Held to loop_tolerance like any loop pair, the second circle is left out of the fusion.
-    monkeypatch.setattr(PoseRefiner, "_split_loops", lambda self, n, odometry, loops: (loops, []))
+    monkeypatch.setattr(PoseRefiner, "_split_loops", lambda self, labels, loops: (loops, []))
     res = PoseRefiner(cam, 0.3, 4.0).step(*blank, logged)
     assert res.connected is not None and res.connected.sum() == 12
 
 
 def test_only_loops_between_two_large_parts_get_the_chain_tolerance() -> None:
-    from pbrcli.reconstruction.refine import _Odometry
+    from pbrcli.reconstruction.refine import components
 
     # Parts: 0-11, 12-23 (large), 24-26 (small, under min_bridged_frames = 10).
-    kept = [_Odometry(i, i + 1, np.eye(4), np.eye(6)) for i in (*range(11), *range(12, 23), 24, 25)]
+    labels = components(27, [(i, i + 1) for i in (*range(11), *range(12, 23), 24, 25)])
     loops = [(0, 5), (3, 15), (10, 25), (20, 26)]
-    within, across = PoseRefiner(CameraModel.from_fov(160, 120, 70), 0.3, 4.0)._split_loops(27, kept, loops)
+    within, across = PoseRefiner(CameraModel.from_fov(160, 120, 70), 0.3, 4.0)._split_loops(labels, loops)
     assert across == [(3, 15)]
     assert within == [(0, 5), (10, 25), (20, 26)]
+
+
+def test_two_parts_are_joined_only_by_results_spread_over_many_frames_of_each() -> None:
+    from pbrcli.reconstruction.refine import _Odometry, components
+
+    def odo(i: int, j: int) -> _Odometry:
+        return _Odometry(i, j, np.eye(4), np.eye(6))
+
+    # Parts 0-11, 12-23, 24-35. Parts 1 and 2 are joined at 12 frames of each;
+    # parts 1 and 3 by two adjacent view pairs only (as a wrong join was, 0.33 m off).
+    labels = components(36, [(i, i + 1) for i in (*range(11), *range(12, 23), *range(24, 35))])
+    wide = [odo(i, i + 12) for i in range(12)]
+    narrow = [odo(4, 30), odo(5, 31)]
+    refiner = PoseRefiner(CameraModel.from_fov(160, 120, 70), 0.3, 4.0)
+    assert refiner._supported(labels, wide + narrow) == wide
+    assert refiner._supported(labels, wide[:9]) == []  # 9 frames of each: fewer than min_bridged_frames

@@ -403,10 +403,11 @@ class PoseRefiner:
             T = self._solve(T_log, rotation_pairs, odometry)
         return T, odometry
 
-    def _split_loops(self, n: int, odometry: list[_Odometry], loops: list[tuple[int, int]]
+    def _split_loops(self, labels: NDArray[np.int64], loops: list[tuple[int, int]]
                      ) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
         """``loops`` split into those held to ``loop_tolerance`` and those joining two parts stage 1 left apart.
 
+        ``labels`` is each frame's part after stage 1 (:func:`components`).
         Stage 1 can leave a pass in parts, each of at least
         ``min_bridged_frames``: a circle whose depth is mostly beyond
         ``depth_max`` fails the fitness gate frame after frame and cuts the
@@ -414,14 +415,33 @@ class PoseRefiner:
         depth, left its base circle, 122 of 256 frames, out of the fusion, and
         the rock without its seat). Between such parts the stage-1 poses are
         the log's, so a loop pair joining them is held, as a chain pair is, to
-        ``max_correction``; smaller parts keep ``loop_tolerance`` (one loose
-        pair could join a few frames decimetres off).
+        ``max_correction`` (and kept only with others: :meth:`_supported`);
+        smaller parts keep ``loop_tolerance`` (one loose pair could join a few
+        frames decimetres off).
         """
-        labels = components(n, [(e.i, e.j) for e in odometry])
         big = np.bincount(labels)[labels] >= self.min_bridged_frames
         across = [(i, j) for i, j in loops if labels[i] != labels[j] and big[i] and big[j]]
         joined = set(across)
         return [p for p in loops if p not in joined], across
+
+    def _supported(self, labels: NDArray[np.int64], joins: list[_Odometry]) -> list[_Odometry]:
+        """Those of ``joins`` between two parts that kept results tie at ``min_bridged_frames`` frames of each.
+
+        Where only one view pair joins two parts, nothing can tell a result
+        that converged wrong: measured on a closed-loop pass, two such pairs
+        (adjacent frames) joined its base circle 0.33 m off the circle above,
+        a doubled rock whose alpha came out 9.5 deg low; where the results
+        span many frames of both parts, one that converged wrong disagrees
+        with the others and :meth:`_solve_consistent` drops it.
+        """
+        sides: dict[tuple[int, int], dict[int, set[int]]] = {}
+        for e in joins:
+            a, b = int(labels[e.i]), int(labels[e.j])
+            side = sides.setdefault((min(a, b), max(a, b)), {a: set(), b: set()})
+            side[a].add(e.i)
+            side[b].add(e.j)
+        ok = {k for k, side in sides.items() if min(len(f) for f in side.values()) >= self.min_bridged_frames}
+        return [e for e in joins if (min(labels[e.i], labels[e.j]), max(labels[e.i], labels[e.j])) in ok]
 
     def _disagreement(self, T: FloatArray, odometry: list[_Odometry]) -> FloatArray:
         if not odometry:
@@ -455,9 +475,11 @@ class PoseRefiner:
         # a loop result must agree with stage 1 to within loop_tolerance.
         odometry = self._register(imgs, K, T_log, chain, self.max_correction, self.max_correction_deg)
         T_mid, odometry = self._solve_consistent(imgs, K, T_log, rotation_pairs, odometry) if odometry else (T_log, [])
-        within, across = self._split_loops(n, odometry, loops)
+        labels = components(n, [(e.i, e.j) for e in odometry])
+        within, across = self._split_loops(labels, loops)
         looped = self._register(imgs, K, T_mid, within, self.loop_tolerance, self.loop_tolerance_deg)
-        looped += self._register(imgs, K, T_mid, across, self.max_correction, self.max_correction_deg)
+        looped += self._supported(labels, self._register(imgs, K, T_mid, across, self.max_correction,
+                                                         self.max_correction_deg))
         T_opt, odometry = self._solve_consistent(imgs, K, T_log, rotation_pairs, odometry + looped) if looped else (
             T_mid, odometry)
         n_edges, n_rejected = len(odometry), len(chain) + len(loops) - len(odometry)
