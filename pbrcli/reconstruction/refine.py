@@ -472,7 +472,8 @@ class PoseRefiner:
         # (drift between them is small). Stage 2: loop pairs, started from the
         # stage-1 poses, because the log's drift between passes that are far
         # apart in time (decimetres) is beyond odometry's basin of convergence;
-        # a loop result must agree with stage 1 to within loop_tolerance.
+        # a loop result must agree with stage 1 to within loop_tolerance (between parts stage 1
+        # left apart, where stage 1 is the log: max_correction, see _split_loops).
         odometry = self._register(imgs, K, T_log, chain, self.max_correction, self.max_correction_deg)
         T_mid, odometry = self._solve_consistent(imgs, K, T_log, rotation_pairs, odometry) if odometry else (T_log, [])
         labels = components(n, [(e.i, e.j) for e in odometry])
