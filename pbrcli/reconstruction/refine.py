@@ -434,14 +434,14 @@ class PoseRefiner:
         span many frames of both parts, one that converged wrong disagrees
         with the others and :meth:`_solve_consistent` drops it.
         """
-        sides: dict[tuple[int, int], dict[int, set[int]]] = {}
-        for e in joins:
-            a, b = int(labels[e.i]), int(labels[e.j])
-            side = sides.setdefault((min(a, b), max(a, b)), {a: set(), b: set()})
-            side[a].add(e.i)
-            side[b].add(e.j)
+        keys = [tuple(sorted((int(labels[e.i]), int(labels[e.j])))) for e in joins]
+        sides: dict[tuple[int, ...], dict[int, set[int]]] = {}
+        for e, key in zip(joins, keys, strict=True):
+            side = sides.setdefault(key, {k: set() for k in key})
+            side[int(labels[e.i])].add(e.i)
+            side[int(labels[e.j])].add(e.j)
         ok = {k for k, side in sides.items() if min(len(f) for f in side.values()) >= self.min_bridged_frames}
-        return [e for e in joins if (min(labels[e.i], labels[e.j]), max(labels[e.i], labels[e.j])) in ok]
+        return [e for e, key in zip(joins, keys, strict=True) if key in ok]
 
     def _disagreement(self, T: FloatArray, odometry: list[_Odometry]) -> FloatArray:
         if not odometry:
